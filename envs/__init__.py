@@ -1,0 +1,58 @@
+"""Environment registry: `envs.make(name, **overrides)`, `envs.names()`.
+
+A new env is one module plus one line in `_REGISTRY`: "module:attribute" of a
+factory whose keyword arguments (with defaults) are the env's options. Modules
+are imported lazily so that `names()` and argument checking stay cheap.
+"""
+from __future__ import annotations
+
+import importlib
+import inspect
+
+from envs.core import EnvSpec, State, spec  # noqa: F401
+
+_REGISTRY = {
+    "cartpole_swingup": "envs.locomotion:FACTORIES.cartpole_swingup",
+    "cartpole_balance": "envs.locomotion:FACTORIES.cartpole_balance",
+    "cheetah_run": "envs.locomotion:FACTORIES.cheetah_run",
+    "walker_walk": "envs.locomotion:FACTORIES.walker_walk",
+    "walker_run": "envs.locomotion:FACTORIES.walker_run",
+    "hopper_hop": "envs.locomotion:FACTORIES.hopper_hop",
+    "humanoid_run": "envs.locomotion:FACTORIES.humanoid_run",
+    "finger_spin": "envs.locomotion:FACTORIES.finger_spin",
+    "reacher_easy": "envs.locomotion:FACTORIES.reacher_easy",
+    "stack": "envs.stack:make",
+    "stack_pixels": "envs.pixels:FACTORIES.stack_pixels",
+    "cartpole_swingup_pixels": "envs.pixels:FACTORIES.cartpole_swingup_pixels",
+    "cheetah_run_pixels": "envs.pixels:FACTORIES.cheetah_run_pixels",
+    "walker_walk_pixels": "envs.pixels:FACTORIES.walker_walk_pixels",
+}
+
+
+def names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def factory(name: str):
+    """The factory for `name`; raises a one-line ValueError naming the valid choices."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown env {name!r}; valid envs: {', '.join(names())}")
+    module, attr = _REGISTRY[name].split(":")
+    obj = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+    return obj
+
+
+def options(name: str) -> dict:
+    """The env's options and their defaults, read from its factory's signature."""
+    sig = inspect.signature(factory(name))
+    return {p.name: p.default for p in sig.parameters.values() if p.default is not inspect.Parameter.empty}
+
+
+def make(name: str, **overrides):
+    valid = options(name)
+    for key in overrides:
+        if key not in valid:
+            raise ValueError(f"unknown option env.{key} for env {name!r}; valid options: {', '.join(sorted(valid)) or '(none)'}")
+    return factory(name)(**overrides)
