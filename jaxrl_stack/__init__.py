@@ -1,0 +1,1 @@
+"""jaxrl_stack: pure-function RL agents compiled together with MJX environments."""
