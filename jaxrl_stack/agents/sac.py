@@ -1,0 +1,235 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications").
+
+Twin Q critics with Polyak-averaged targets, a tanh-squashed Gaussian policy and
+automatic temperature tuning toward a target entropy of -|A|. Pure functions of
+an `AgentState`; the config and env spec ride along as static fields.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxrl_stack.networks import MLP
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    lr: float = 3e-4
+    """Adam learning rate for actor, critics and temperature."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target critics."""
+    hidden: tuple = (256, 256)
+    """Hidden widths of the actor and critic MLPs."""
+    critic_layer_norm: bool = False
+    """LayerNorm before each critic activation."""
+    init_alpha: float = 1.0
+    """Initial temperature."""
+    target_entropy_scale: float = 1.0
+    """Target entropy is -scale * |A|."""
+    log_std_min: float = -5.0
+    """Lower bound of the policy log standard deviation."""
+    log_std_max: float = 2.0
+    """Upper bound of the policy log standard deviation."""
+    actor_update_every: int = 1
+    """Update the actor and temperature every this many critic updates."""
+    max_grad_norm: float = 0.0
+    """Global gradient-norm clip (0: off)."""
+
+
+class Critic(nn.Module):
+    hidden: tuple
+    layer_norm: bool
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([obs, action], -1)
+        q1 = MLP(self.hidden, 1, layer_norm=self.layer_norm)(x)[..., 0]
+        q2 = MLP(self.hidden, 1, layer_norm=self.layer_norm)(x)[..., 0]
+        return q1, q2
+
+
+class Actor(nn.Module):
+    hidden: tuple
+    action_size: int
+    log_std_min: float
+    log_std_max: float
+
+    @nn.compact
+    def __call__(self, obs):
+        out = MLP(self.hidden, 2 * self.action_size)(obs)
+        mean, log_std = jnp.split(out, 2, -1)
+        # Smoothly squash log_std into [min, max].
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (jnp.tanh(log_std) + 1)
+        return mean, log_std
+
+
+@struct.dataclass
+class AgentState:
+    actor: Any
+    critic: Any
+    target_critic: Any
+    log_alpha: jax.Array
+    actor_opt: Any
+    critic_opt: Any
+    alpha_opt: Any
+    step: jax.Array
+    config: Config = struct.field(pytree_node=False)
+    spec: Any = struct.field(pytree_node=False)
+
+
+def _nets(config: Config, action_size: int):
+    actor = Actor(tuple(config.hidden), action_size, config.log_std_min, config.log_std_max)
+    critic = Critic(tuple(config.hidden), config.critic_layer_norm)
+    return actor, critic
+
+
+def _optimizer(config: Config):
+    tx = optax.adam(config.lr)
+    if config.max_grad_norm > 0:
+        tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
+    return tx
+
+
+def _flat_obs(obs):
+    if isinstance(obs, dict):
+        return obs["state"].astype(jnp.float32)
+    return obs.astype(jnp.float32)
+
+
+def init(key, spec, config: Config) -> AgentState:
+    if spec.has_pixels:
+        raise ValueError("sac works on state observations; use a state env (e.g. 'stack', not 'stack_pixels')")
+    obs_dim = spec.obs["state"].shape[-1] if isinstance(spec.obs, dict) else spec.obs.shape[-1]
+    actor, critic = _nets(config, spec.action_size)
+    k1, k2 = jax.random.split(key)
+    obs = jnp.zeros((1, obs_dim))
+    act = jnp.zeros((1, spec.action_size))
+    actor_params = actor.init(k1, obs)
+    critic_params = critic.init(k2, obs, act)
+    log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
+    tx = _optimizer(config)
+    return AgentState(
+        actor=actor_params, critic=critic_params, target_critic=critic_params, log_alpha=log_alpha,
+        actor_opt=tx.init(actor_params), critic_opt=tx.init(critic_params), alpha_opt=tx.init(log_alpha),
+        step=jnp.zeros((), jnp.int32), config=config, spec=spec,
+    )
+
+
+def sequence_length(config: Config) -> int:
+    return 2
+
+
+def batch_size(config: Config) -> int:
+    return config.batch_size
+
+
+def init_carry(state: AgentState, num_envs: int):
+    return ()
+
+
+def _sample_action(actor, params, obs, key):
+    """Reparameterised tanh-Gaussian sample and its log-probability."""
+    mean, log_std = actor.apply(params, obs)
+    std = jnp.exp(log_std)
+    u = mean + std * jax.random.normal(key, mean.shape)
+    log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), -1)
+    # log|d tanh(u)/du| = 2 * (log 2 - u - softplus(-2u)), numerically stable.
+    log_prob -= jnp.sum(2 * (jnp.log(2.0) - u - jax.nn.softplus(-2 * u)), -1)
+    return jnp.tanh(u), log_prob
+
+
+def act(state: AgentState, carry, obs, first, key, explore: bool):
+    actor, _ = _nets(state.config, state.spec.action_size)
+    obs = _flat_obs(obs)
+    if explore:
+        action, _ = _sample_action(actor, state.actor, obs, key)
+    else:
+        mean, _ = actor.apply(state.actor, obs)
+        action = jnp.tanh(mean)
+    return action, carry
+
+
+def _transitions(batch):
+    """Replay sequences of length 2 -> one-step transitions."""
+    return dict(
+        obs=_flat_obs(batch["obs"][0]) if not isinstance(batch["obs"], dict) else _flat_obs(
+            jax.tree.map(lambda x: x[0], batch["obs"])),
+        next_obs=_flat_obs(batch["obs"][1]) if not isinstance(batch["obs"], dict) else _flat_obs(
+            jax.tree.map(lambda x: x[1], batch["obs"])),
+        action=batch["action"][0],
+        reward=batch["reward"][1],
+        discount=1.0 - batch["terminal"][1],
+        weight=batch["mask"][1],
+    )
+
+
+def critic_loss(critic_params, state: AgentState, tr, key):
+    cfg = state.config
+    actor, critic = _nets(cfg, state.spec.action_size)
+    next_action, next_log_prob = _sample_action(actor, state.actor, tr["next_obs"], key)
+    tq1, tq2 = critic.apply(state.target_critic, tr["next_obs"], next_action)
+    alpha = jnp.exp(state.log_alpha)
+    target_v = jnp.minimum(tq1, tq2) - alpha * next_log_prob
+    target = jax.lax.stop_gradient(tr["reward"] + cfg.gamma * tr["discount"] * target_v)
+    q1, q2 = critic.apply(critic_params, tr["obs"], tr["action"])
+    w = tr["weight"]
+    loss = jnp.sum(w * ((q1 - target) ** 2 + (q2 - target) ** 2)) / jnp.maximum(w.sum(), 1.0)
+    return loss, dict(critic_loss=loss, q_mean=jnp.sum(w * q1) / jnp.maximum(w.sum(), 1.0))
+
+
+def actor_loss(actor_params, state: AgentState, tr, key):
+    actor, critic = _nets(state.config, state.spec.action_size)
+    action, log_prob = _sample_action(actor, actor_params, tr["obs"], key)
+    q1, q2 = critic.apply(state.critic, tr["obs"], action)
+    alpha = jnp.exp(state.log_alpha)
+    w = tr["weight"]
+    loss = jnp.sum(w * (alpha * log_prob - jnp.minimum(q1, q2))) / jnp.maximum(w.sum(), 1.0)
+    entropy = -jnp.sum(w * log_prob) / jnp.maximum(w.sum(), 1.0)
+    return loss, dict(actor_loss=loss, entropy=entropy)
+
+
+def alpha_loss(log_alpha, state: AgentState, entropy):
+    target = -state.config.target_entropy_scale * state.spec.action_size
+    # Gradient raises alpha when entropy is below target, lowers it when above.
+    return log_alpha * jax.lax.stop_gradient(entropy - target)
+
+
+def update(state: AgentState, batch, key):
+    cfg = state.config
+    tx = _optimizer(cfg)
+    tr = _transitions(batch)
+    k_critic, k_actor = jax.random.split(key)
+
+    grads, metrics = jax.grad(critic_loss, has_aux=True)(state.critic, state, tr, k_critic)
+    updates, critic_opt = tx.update(grads, state.critic_opt, state.critic)
+    critic = optax.apply_updates(state.critic, updates)
+    target = optax.incremental_update(critic, state.target_critic, cfg.tau)
+    state = state.replace(critic=critic, critic_opt=critic_opt, target_critic=target)
+
+    def actor_step(state):
+        grads, m = jax.grad(actor_loss, has_aux=True)(state.actor, state, tr, k_actor)
+        updates, actor_opt = tx.update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, updates)
+        a_grad = jax.grad(alpha_loss)(state.log_alpha, state, m["entropy"])
+        a_updates, alpha_opt = tx.update(a_grad, state.alpha_opt, state.log_alpha)
+        log_alpha = optax.apply_updates(state.log_alpha, a_updates)
+        return state.replace(actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt), m
+
+    if cfg.actor_update_every == 1:
+        state, m = actor_step(state)
+    else:
+        def skip(state):
+            return state, dict(actor_loss=jnp.zeros(()), entropy=jnp.zeros(()))
+        state, m = jax.lax.cond(state.step % cfg.actor_update_every == 0, actor_step, skip, state)
+    metrics.update(m, alpha=jnp.exp(state.log_alpha))
+    return state.replace(step=state.step + 1), metrics
