@@ -34,3 +34,86 @@ class MLP(nn.Module):
             x = f(x)
         init = nn.initializers.variance_scaling(self.out_init_scale, "fan_avg", "uniform")
         return nn.Dense(self.out_dim, kernel_init=init)(x)
+
+
+def _conv_levels(size: int) -> int:
+    """Stride-2 stages that take a square image of `size` down to 4x4."""
+    levels = max(0, (size // 4).bit_length() - 1)
+    if levels < 1 or size != 4 * 2 ** levels:
+        raise ValueError(f"conv encoder/decoder need square images of side 4 * 2^k, k >= 1 (e.g. 64), got {size}")
+    return levels
+
+
+class ConvEncoder(nn.Module):
+    """Images [..., H, W, C] float -> features [..., features]: stride-2 convs down to 4x4, then a 4x4 valid conv.
+
+    For 64x64 inputs: widths base, 2base, 4base, 8base (5x5 then 3x3 kernels), leaky ReLU, as in SLAC.
+    """
+
+    base_depth: int = 32
+    features: int = 256
+    negative_slope: float = 0.2
+
+    @nn.compact
+    def __call__(self, x):
+        lead, image = x.shape[:-3], x.shape[-3:]
+        if image[0] != image[1]:
+            raise ValueError(f"conv encoder needs square images, got {image}")
+        x = x.reshape((-1,) + image)
+        for i in range(_conv_levels(image[0])):
+            kernel = (5, 5) if i == 0 else (3, 3)
+            x = nn.Conv(self.base_depth * 2 ** min(i, 3), kernel, strides=2, padding="SAME")(x)
+            x = nn.leaky_relu(x, self.negative_slope)
+        x = nn.Conv(self.features, (4, 4), padding="VALID")(x)
+        x = nn.leaky_relu(x, self.negative_slope)
+        return x.reshape(lead + (self.features,))
+
+
+class ConvDecoder(nn.Module):
+    """Vectors [..., D] -> image means [..., H, W, C]: a 4x4 valid transposed conv from 1x1, then stride-2 ones.
+
+    Mirrors ConvEncoder (for 64x64: 8base, 4base, 2base, base, then C with a 5x5 kernel); linear output.
+    """
+
+    image_shape: Sequence[int]  # (H, W, C)
+    base_depth: int = 32
+    negative_slope: float = 0.2
+
+    @nn.compact
+    def __call__(self, z):
+        height, width, channels = self.image_shape
+        if height != width:
+            raise ValueError(f"conv decoder needs square images, got {tuple(self.image_shape)}")
+        levels = _conv_levels(height)
+        lead = z.shape[:-1]
+        x = z.reshape((-1, 1, 1, z.shape[-1]))
+        x = nn.ConvTranspose(self.base_depth * 8, (4, 4), padding="VALID")(x)
+        x = nn.leaky_relu(x, self.negative_slope)
+        for j in range(levels):
+            if j == levels - 1:
+                x = nn.ConvTranspose(channels, (5, 5), strides=(2, 2), padding="SAME")(x)
+            else:
+                x = nn.ConvTranspose(self.base_depth * 2 ** min(levels - 2 - j, 3), (3, 3), strides=(2, 2),
+                                     padding="SAME")(x)
+                x = nn.leaky_relu(x, self.negative_slope)
+        return x.reshape(lead + (height, width, channels))
+
+
+class SimNorm(nn.Module):
+    """Simplicial normalisation (TD-MPC2): a softmax over each consecutive group of `group_size` features."""
+
+    group_size: int = 8
+
+    @nn.compact
+    def __call__(self, x):
+        groups = x.reshape(x.shape[:-1] + (x.shape[-1] // self.group_size, self.group_size))
+        return nn.softmax(groups, axis=-1).reshape(x.shape)
+
+
+def ensemble(module_cls, num: int):
+    """A module class holding `num` independent copies of `module_cls` (params on a leading axis).
+
+    All copies see the same input; outputs are stacked on a new leading axis: `[num, ...]`.
+    """
+    return nn.vmap(module_cls, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None, out_axes=0,
+                   axis_size=num)

@@ -1,0 +1,206 @@
+"""The fused training program: act -> env step -> replay add -> K updates, as one `lax.scan`.
+
+`build(env, agent, agent_config, train_config)` returns a `Program` of jittable
+pure functions over a `Carry` pytree. The host loop in `jaxrl_stack.train`
+calls `chunk` repeatedly and evaluates between chunks; a seed sweep is the same
+functions under `jax.vmap` over a leading seed axis of the carry.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxrl_stack import replay as rb
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    total_steps: int = 100_000
+    """Environment steps to train for (agent steps x action repeat, summed over envs)."""
+    num_envs: int = 8
+    """Parallel training environments."""
+    warmup_steps: int = 5_000
+    """Environment steps of uniform random actions before updates start."""
+    updates_per_step: int = 1
+    """Gradient updates after each vectorised env step (one step of all envs)."""
+    capacity_per_env: int = 0
+    """Replay rows per env; 0 sizes the buffer to hold the whole run, up to 1M rows in all."""
+    eval_every: int = 10_000
+    """Environment steps between evaluations (also the compiled chunk's length)."""
+    eval_episodes: int = 10
+    """Evaluation episodes, run in parallel envs with the deterministic policy."""
+    checkpoint: bool = True
+    """Save the agent state with orbax at the end of the run (and on interruption)."""
+
+
+@struct.dataclass
+class Carry:
+    agent: Any
+    actor: Any  # per-env actor memory (agent.init_carry)
+    env: Any  # batched env State [N, ...]
+    replay: rb.ReplayState
+    key: jax.Array
+    iteration: jax.Array  # int32: vectorised env steps taken
+    episode_return: jax.Array  # float32 [N] running return of the current episode
+    pretrained: jax.Array  # bool: updates may run (set by the host after pre-training)
+
+
+@dataclasses.dataclass(frozen=True)
+class Program:
+    init: Callable  # key -> Carry
+    chunk: Callable  # Carry -> (Carry, metrics)
+    evaluate: Callable  # (agent_state, key) -> metrics
+    pretrain: Callable | None  # Carry -> (Carry, metrics)
+    steps_per_chunk: int
+    num_chunks: int
+    env_steps_per_iteration: int
+    metric_names: tuple
+
+
+def capacity_for(cfg: TrainConfig, action_repeat: int) -> int:
+    if cfg.capacity_per_env:
+        return cfg.capacity_per_env
+    iterations = -(-cfg.total_steps // (cfg.num_envs * action_repeat))
+    return max(2, min(iterations + 1, 1_000_000 // cfg.num_envs))
+
+
+def _row(obs, action, env_state):
+    """One replay row: the obs, the action taken there, and how we arrived at the obs."""
+    terminal = env_state.done * (1.0 - env_state.info["truncation"])
+    return dict(obs=obs, action=action, reward=env_state.reward, terminal=terminal, first=env_state.info["first"])
+
+
+def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
+    import envs as envs_pkg
+
+    spec = spec or envs_pkg.spec(env)
+    n = cfg.num_envs
+    ar = spec.action_repeat
+    per_iteration = n * ar
+    seq_len = agent.sequence_length(agent_config)
+    batch = agent.batch_size(agent_config)
+    warmup_iterations = -(-cfg.warmup_steps // per_iteration)
+    steps_per_chunk = max(1, cfg.eval_every // per_iteration)
+    num_chunks = max(1, -(-cfg.total_steps // (steps_per_chunk * per_iteration)))
+    capacity = capacity_for(cfg, ar)
+    has_pretrain = hasattr(agent, "pretrain_steps") and agent.pretrain_steps(agent_config) > 0
+    reset = jax.vmap(env.reset)
+    step_env = jax.vmap(env.step)
+
+    def init(key):
+        k_agent, k_env, k_carry = jax.random.split(key, 3)
+        agent_state = agent.init(k_agent, spec, agent_config)
+        env_state = reset(jax.random.split(k_env, n))
+        example = jax.tree.map(lambda x: x[0], _row(env_state.obs, jnp.zeros((n, spec.action_size)), env_state))
+        return Carry(
+            agent=agent_state, actor=agent.init_carry(agent_state, n), env=env_state,
+            replay=rb.init(example, capacity, n), key=k_carry, iteration=jnp.zeros((), jnp.int32),
+            episode_return=jnp.zeros((n,), jnp.float32), pretrained=jnp.asarray(not has_pretrain),
+        )
+
+    def updates(agent_state, replay, key):
+        def body(i, state_metrics):
+            state, acc = state_metrics
+            k_sample, k_update = jax.random.split(jax.random.fold_in(key, i))
+            sample = rb.sample(replay, k_sample, batch, seq_len)
+            state, m = agent.update(state, sample, k_update)
+            return state, jax.tree.map(lambda a, b: a + b / cfg.updates_per_step, acc, m)
+
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+        return jax.lax.fori_loop(0, cfg.updates_per_step, body, (agent_state, zeros))
+
+    def one_step(carry: Carry, _):
+        key, k_act, k_random, k_update = jax.random.split(carry.key, 4)
+        env_state = carry.env
+        first = env_state.info["first"]
+        warm = carry.iteration < warmup_iterations
+
+        def policy(_):
+            return agent.act(carry.agent, carry.actor, env_state.obs, first, k_act, True)
+
+        def random(_):
+            a = jax.random.uniform(k_random, (n, spec.action_size), minval=-1.0, maxval=1.0)
+            # Keep the actor memory in step with the episodes even while acting randomly.
+            _, actor = agent.act(carry.agent, carry.actor, env_state.obs, first, k_act, True)
+            return a, actor
+
+        action, actor = jax.lax.cond(warm, random, policy, None)
+        replay = rb.add(carry.replay, _row(env_state.obs, action, env_state))
+        env_state = step_env(env_state, action)
+        ep_ret = carry.episode_return * (1.0 - env_state.info["first"]) + env_state.reward
+        finished = env_state.done
+
+        ready = (~warm) & carry.pretrained & (replay.size >= seq_len)
+        agent_state, metrics = jax.lax.cond(
+            ready, lambda a: updates(a, replay, k_update),
+            lambda a: (a, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)), carry.agent)
+        out = dict(metrics=metrics, ready=ready.astype(jnp.float32),
+                   return_sum=jnp.sum(ep_ret * finished), return_count=jnp.sum(finished))
+        carry = carry.replace(agent=agent_state, actor=actor, env=env_state, replay=replay, key=key,
+                              iteration=carry.iteration + 1, episode_return=ep_ret)
+        return carry, out
+
+    def chunk(carry: Carry):
+        carry, out = jax.lax.scan(one_step, carry, None, length=steps_per_chunk)
+        ready = out["ready"]
+        denom = jnp.maximum(ready.sum(), 1.0)
+        metrics = {k: jnp.sum(v * ready) / denom for k, v in out["metrics"].items()}
+        count = out["return_count"].sum()
+        metrics["episode_return"] = jnp.where(count > 0, out["return_sum"].sum() / jnp.maximum(count, 1.0), jnp.nan)
+        metrics["episodes"] = count
+        metrics["updates"] = ready.sum() * cfg.updates_per_step
+        return carry, metrics
+
+    def evaluate(agent_state, key):
+        m = cfg.eval_episodes
+        k_env, key = jax.random.split(key)
+        state = reset(jax.random.split(k_env, m))
+        actor = agent.init_carry(agent_state, m)
+        horizon = spec.episode_length
+
+        def body(c, k):
+            state, actor, total, alive = c
+            action, actor = agent.act(agent_state, actor, state.obs, state.info["first"], k, False)
+            state = step_env(state, action)
+            total = total + alive * state.reward
+            out = state.metrics.get("success", jnp.zeros(m)) * alive * state.done
+            alive = alive * (1.0 - state.done)
+            return (state, actor, total, alive), out
+
+        init_c = (state, actor, jnp.zeros(m), jnp.ones(m))
+        (state, _, total, _), success = jax.lax.scan(body, init_c, jax.random.split(key, horizon))
+        out = dict(eval_return=total.mean(), eval_return_std=total.std())
+        if "success" in state.metrics:
+            out["eval_success"] = success.sum(0).mean()
+        return out
+
+    pretrain = None
+    if has_pretrain:
+        def pretrain(carry: Carry):
+            steps = agent.pretrain_steps(agent_config)
+            key, k = jax.random.split(carry.key)
+
+            def body(i, c):
+                state, acc = c
+                k_sample, k_update = jax.random.split(jax.random.fold_in(k, i))
+                sample = rb.sample(carry.replay, k_sample, batch, seq_len)
+                state, m = agent.pretrain_update(state, sample, k_update)
+                return state, jax.tree.map(lambda a, b: a + b / steps, acc, m)
+
+            shapes = jax.eval_shape(lambda: agent.pretrain_update(
+                carry.agent, rb.sample(carry.replay, k, batch, seq_len), k)[1])
+            zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+            state, metrics = jax.lax.fori_loop(0, steps, body, (carry.agent, zeros))
+            return carry.replace(agent=state, key=key, pretrained=jnp.asarray(True)), metrics
+
+    # Metric structure of one update, known before any compilation of the loop.
+    example = jax.eval_shape(init, jax.random.PRNGKey(0))
+    metric_shapes = jax.eval_shape(
+        lambda c: agent.update(c.agent, rb.sample(c.replay, c.key, batch, seq_len), c.key)[1], example)
+    names = tuple(sorted(metric_shapes))
+    return Program(init=init, chunk=chunk, evaluate=evaluate, pretrain=pretrain, steps_per_chunk=steps_per_chunk,
+                   num_chunks=num_chunks, env_steps_per_iteration=per_iteration, metric_names=names)

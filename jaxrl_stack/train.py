@@ -1,0 +1,224 @@
+"""The host loop: compile the chunk once, run it, evaluate, log, checkpoint.
+
+One run folder holds config.json, metrics.csv, returns.png and checkpoint/.
+A seed sweep runs the same program vmapped over seeds and writes one
+metrics.csv per seed plus summary.csv (mean and std over seeds).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from jaxrl_stack import agents, checkpoint, loop
+from jaxrl_stack.config import ConfigError, RunConfig, check_replay
+
+
+class TrainingError(RuntimeError):
+    """Training stopped on a bad value (NaN/inf) in the metrics."""
+
+
+class MetricsWriter:
+    """Appends rows to metrics.csv and flushes each one, so an interrupted run keeps its rows."""
+
+    def __init__(self, path: Path, columns):
+        self.columns = list(columns)
+        self.file = open(path, "w", newline="")
+        self.writer = csv.DictWriter(self.file, fieldnames=self.columns, extrasaction="ignore")
+        self.writer.writeheader()
+        self.file.flush()
+
+    def write(self, row: dict):
+        self.writer.writerow({k: _fmt(row.get(k, "")) for k in self.columns})
+        self.file.flush()
+
+    def close(self):
+        self.file.close()
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.6g}"
+    return v
+
+
+def build(run: RunConfig):
+    env = envs.make(run.env, **run.env_options)
+    module = agents.get(run.agent)
+    spec = envs.spec(env)
+    check_replay(run.train, module, run.agent_config, spec.action_repeat)
+    program = loop.build(env, module, run.agent_config, run.train, spec=spec)
+    return env, module, spec, program
+
+
+def _check_finite(metrics: dict, env_steps: int, seed_label: str = ""):
+    for name, value in metrics.items():
+        if name in ("episode_return", "eval_return", "eval_return_std"):
+            continue
+        v = np.asarray(value)
+        if not np.all(np.isfinite(v)):
+            raise TrainingError(f"non-finite {name} ({v.tolist()}) at env step {env_steps}{seed_label}; "
+                                f"the run folder keeps everything written before it")
+
+
+def plot(run_dir: Path):
+    """returns.png: training and evaluation return against environment steps."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return
+    rows = list(csv.DictReader(open(path)))
+    if not rows:
+        return
+    steps = [float(r["env_steps"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for col in ("episode_return", "eval_return"):
+        pts = [(s, float(r[col])) for s, r in zip(steps, rows) if r.get(col)]
+        if pts:
+            ax.plot(*zip(*pts), label=col, marker="o" if col == "eval_return" else None)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("return")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(run_dir / "returns.png", dpi=100)
+    plt.close(fig)
+
+
+def _progress(total, disable):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", unit_scale=True, dynamic_ncols=True, disable=disable, file=sys.stderr,
+                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
+
+
+def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=print) -> dict:
+    """Runs training; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1.
+
+    Returns the final metrics (per seed for a sweep). Raises TrainingError on a NaN.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env, module, spec, program = build(run)
+    with open(run_dir / "config.json", "w") as f:
+        json.dump(dict(run.to_json(), seeds=seeds or None, action_repeat=spec.action_repeat,
+                       episode_length=spec.episode_length, steps_per_chunk=program.steps_per_chunk,
+                       num_chunks=program.num_chunks), f, indent=2)
+
+    sweep = seeds > 0
+    if sweep:
+        keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(run.seed, run.seed + seeds))
+        init = jax.jit(jax.vmap(program.init))
+        chunk = jax.jit(jax.vmap(program.chunk), donate_argnums=0)
+        evaluate = jax.jit(jax.vmap(program.evaluate))
+        pretrain = jax.jit(jax.vmap(program.pretrain), donate_argnums=0) if program.pretrain else None
+    else:
+        keys = jax.random.PRNGKey(run.seed)
+        init = jax.jit(program.init)
+        chunk = jax.jit(program.chunk, donate_argnums=0)
+        evaluate = jax.jit(program.evaluate)
+        pretrain = jax.jit(program.pretrain, donate_argnums=0) if program.pretrain else None
+
+    columns = ["env_steps", "wall_time", "sps", "episode_return", "eval_return", "eval_return_std"]
+    columns += (["eval_success"] if "success" in jax.eval_shape(env.reset, jax.random.PRNGKey(0)).metrics else [])
+    columns += ["episodes", "updates"] + list(program.metric_names)
+    seed_dirs = [run_dir / f"seed_{run.seed + i}" for i in range(seeds)] if sweep else [run_dir]
+    for d in seed_dirs:
+        d.mkdir(parents=True, exist_ok=True)
+    writers = [MetricsWriter(d / "metrics.csv", columns) for d in seed_dirs]
+    summary = None
+    if sweep:
+        summary = MetricsWriter(run_dir / "summary.csv", ["env_steps", "wall_time", "sps", "eval_return_mean",
+                                                          "eval_return_std", "episode_return_mean"])
+
+    carry = init(keys)
+    eval_key = jax.random.PRNGKey(run.seed + 10_000)
+    total = program.num_chunks * program.steps_per_chunk * program.env_steps_per_iteration
+    bar = _progress(total, not progress)
+    start = time.perf_counter()
+    last_time, last_steps = start, 0
+    env_steps = 0
+    last = {}
+    warmup_iterations = -(-run.train.warmup_steps // program.env_steps_per_iteration)
+    try:
+        for i in range(program.num_chunks):
+            carry, metrics = chunk(carry)
+            iteration = program.steps_per_chunk * (i + 1)
+            env_steps = iteration * program.env_steps_per_iteration
+            if pretrain is not None and iteration >= warmup_iterations and not bool(np.all(carry.pretrained)):
+                bar.set_description("model pre-training")
+                carry, pre_metrics = pretrain(carry)
+                _check_finite(jax.device_get(pre_metrics), env_steps, " during pre-training")
+                log(f"pre-training done at env step {env_steps}: " +
+                    ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in jax.device_get(pre_metrics).items()))
+            eval_key, k = jax.random.split(eval_key)
+            eval_keys = jax.random.split(k, seeds) if sweep else k
+            ev = evaluate(carry.agent, eval_keys)
+            metrics = jax.device_get(dict(metrics, **ev))
+            now = time.perf_counter()
+            sps = (env_steps - last_steps) * max(seeds, 1) / (now - last_time)
+            last_time, last_steps = now, env_steps
+            _check_finite(metrics, env_steps)
+            for s, w in enumerate(writers):
+                row = {k: float(np.asarray(v)[s] if sweep else v) for k, v in metrics.items()}
+                row.update(env_steps=env_steps, wall_time=round(now - start, 2), sps=round(sps, 1))
+                w.write(row)
+                last = row if not sweep else last
+            if sweep:
+                er = np.asarray(metrics["eval_return"])
+                summary.write(dict(env_steps=env_steps, wall_time=round(now - start, 2), sps=round(sps, 1),
+                                   eval_return_mean=float(er.mean()), eval_return_std=float(er.std()),
+                                   episode_return_mean=float(np.nanmean(metrics["episode_return"]))
+                                   if np.any(np.isfinite(metrics["episode_return"])) else float("nan")))
+                last = {k: np.asarray(v).tolist() for k, v in metrics.items()}
+                last.update(env_steps=env_steps)
+            bar.update(env_steps - bar.n)
+            ret = np.nanmean(metrics["episode_return"]) if np.any(np.isfinite(metrics["episode_return"])) else float("nan")
+            bar.set_description("train")
+            bar.set_postfix_str(f"sps={sps:,.0f} return={ret:.1f} eval={np.mean(metrics['eval_return']):.1f}")
+    except KeyboardInterrupt:
+        log(f"interrupted at env step {env_steps}; keeping {run_dir}")
+        _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar)
+        raise
+    except BaseException:
+        _finish(run, run_dir, None, writers, summary, sweep, seeds, bar)
+        raise
+    _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar)
+    with open(run_dir / "final.json", "w") as f:
+        json.dump(dict(last, wall_time=time.perf_counter() - start), f, indent=2)
+    return last
+
+
+def _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar):
+    bar.close()
+    for w in writers:
+        w.close()
+    if summary:
+        summary.close()
+    if carry is not None and run.train.checkpoint:
+        try:
+            agent_state = carry.agent
+            if sweep:
+                for i in range(seeds):
+                    checkpoint.save(run_dir / f"seed_{run.seed + i}" / "checkpoint",
+                                    jax.tree.map(lambda x: x[i], agent_state))
+            else:
+                checkpoint.save(run_dir / "checkpoint", agent_state)
+        except Exception as e:  # a failed save must not hide the run's own outcome
+            print(f"warning: checkpoint not saved: {e}", file=sys.stderr)
+    for d in ([run_dir / f"seed_{run.seed + i}" for i in range(seeds)] if sweep else [run_dir]):
+        plot(d)
