@@ -1,0 +1,490 @@
+"""SLAC: Stochastic Latent Actor-Critic (Lee, Nagabandi, Abbeel, Levine 2019), from pixels.
+
+A sequential latent variable model is trained on replay sequences of 8+1 frames
+by maximising its evidence lower bound (image reconstruction log-likelihood
+minus the KL between posterior and prior) plus the reward log-likelihood. The
+latent has two levels, z1 (32) and z2 (256):
+
+    p(z1_0) = N(0, I)                       q(z1_0 | x_0)
+    p(z2_0 | z1_0)                          q(z2_0 | z1_0) = p(z2_0 | z1_0)
+    p(z1_t | z2_{t-1}, a_{t-1})             q(z1_t | x_t, z2_{t-1}, a_{t-1})
+    p(z2_t | z1_t, z2_{t-1}, a_{t-1})       q(z2_t | ...) = p(z2_t | ...)
+    p(x_t | z_t) = N(decoder(z_t), 0.1)     p(r_{t+1} | z_t, a_t, z_{t+1})
+
+so the KL acts on z1 only. Twin critics learn Q(z_t, a_t) on posterior samples
+(no gradient into the model); the actor sees the encoder features of the last 8
+frames and the 7 previous actions (no gradient into the encoder), so acting
+needs no filtering, only a per-env window of frames and actions (ActorCarry).
+
+Phases (the loop runs them): uniform random actions during warm-up, then
+`pretrain_steps(config)` model-only updates (`pretrain_update`), then each
+`update` does one model step on the first `model_batch_size` sequences of the
+batch and one actor-critic step on all `batch_size` of them.
+
+Replay layout (jaxrl_stack.replay): row t holds obs[t], the action taken there,
+and the reward received on arriving at obs[t], so the transition
+(x_t, a_t) -> x_{t+1} earns reward[t + 1]. Images are uint8 and scaled to [0, 1].
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxrl_stack.networks import MLP, ConvDecoder, ConvEncoder
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    history_length: int = 8
+    """Frames the actor sees (and replay sequences are this + 1 long); the actor also sees this - 1 actions."""
+    feature_size: int = 256
+    """Width of the image features produced by the conv encoder."""
+    base_depth: int = 32
+    """Conv width unit: the encoder uses base, 2base, 4base, 8base channels, the decoder the reverse."""
+    latent1_size: int = 32
+    """Size of z1, the latent level that carries the KL term."""
+    latent2_size: int = 256
+    """Size of z2, the deterministic-looking level shared by prior and posterior."""
+    model_hidden: int = 256
+    """Width of the two hidden layers of every latent and reward Gaussian."""
+    decoder_std: float = math.sqrt(0.1)
+    """Fixed standard deviation of the Gaussian image decoder (pixels in [0, 1])."""
+    model_lr: float = 1e-4
+    """Adam learning rate of the latent variable model (encoder included)."""
+    model_batch_size: int = 32
+    """Sequences per model update (the first ones of each replay batch)."""
+    pretrain_steps: int = 100_000
+    """Model-only updates run once right after warm-up."""
+    batch_size: int = 256
+    """Sequences per replay batch, all used by the actor-critic update."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the twin critics."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of the log temperature."""
+    hidden: tuple = (256, 256)
+    """Hidden widths of the actor and critic MLPs."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target critics."""
+    init_alpha: float = 1.0
+    """Initial temperature."""
+    target_entropy_scale: float = 1.0
+    """Target entropy is -scale * |A|."""
+    reward_scale: float = 1.0
+    """Multiplies rewards in the critic target."""
+    log_std_min: float = -20.0
+    """Lower clip of the policy log standard deviation."""
+    log_std_max: float = 2.0
+    """Upper clip of the policy log standard deviation."""
+    max_grad_norm: float = 0.0
+    """Global gradient-norm clip of every optimiser (0: off, as in the paper)."""
+
+
+# ----------------------------------------------------------------------------- networks
+
+
+def _leaky(x):
+    return nn.leaky_relu(x, 0.2)
+
+
+class Gaussian(nn.Module):
+    """Diagonal Gaussian whose mean and std are two leaky-ReLU layers of the concatenated inputs."""
+
+    size: int
+    hidden: int
+
+    @nn.compact
+    def __call__(self, *inputs):
+        x = jnp.concatenate(inputs, -1)
+        x = _leaky(nn.Dense(self.hidden)(x))
+        x = _leaky(nn.Dense(self.hidden)(x))
+        mean, raw_std = jnp.split(nn.Dense(2 * self.size)(x), 2, -1)
+        return mean, jax.nn.softplus(raw_std) + 1e-5
+
+
+class LatentModel(nn.Module):
+    config: Config
+    image_shape: tuple  # (H, W, C)
+
+    def setup(self):
+        c = self.config
+        self.encoder = ConvEncoder(c.base_depth, c.feature_size)
+        self.decoder = ConvDecoder(self.image_shape, c.base_depth)
+        self.z1_first_posterior = Gaussian(c.latent1_size, c.model_hidden)  # q(z1_0 | x_0)
+        self.z1_posterior = Gaussian(c.latent1_size, c.model_hidden)  # q(z1_t | x_t, z2_{t-1}, a_{t-1})
+        self.z1_prior = Gaussian(c.latent1_size, c.model_hidden)  # p(z1_t | z2_{t-1}, a_{t-1})
+        self.z2_first = Gaussian(c.latent2_size, c.model_hidden)  # p(z2_0 | z1_0), also the posterior
+        self.z2_next = Gaussian(c.latent2_size, c.model_hidden)  # p(z2_t | z1_t, z2_{t-1}, a_{t-1}), also posterior
+        self.reward = Gaussian(1, c.model_hidden)  # p(r_{t+1} | z_t, a_t, z_{t+1})
+
+    def __call__(self, images, actions):
+        """Touches every submodule once (for init): images [B, H, W, C], actions [B, A]."""
+        f = self.encoder(images)
+        z1, _ = self.z1_first_posterior(f)
+        z2, _ = self.z2_first(z1)
+        z1, _ = self.z1_posterior(f, z2, actions)
+        self.z1_prior(z2, actions)
+        z2, _ = self.z2_next(z1, z2, actions)
+        z = jnp.concatenate([z1, z2], -1)
+        self.reward(z, actions, z)
+        return self.decoder(z)
+
+    def encode(self, images):
+        return self.encoder(images)
+
+    def decode(self, z):
+        return self.decoder(z)
+
+    def first_posterior(self, feature, key):
+        """z1_0, z2_0 and q(z1_0)'s mean and std from the first frame's features [B, F]."""
+        k1, k2 = jax.random.split(key)
+        m1, s1 = self.z1_first_posterior(feature)
+        z1 = m1 + s1 * jax.random.normal(k1, m1.shape)
+        m2, s2 = self.z2_first(z1)
+        z2 = m2 + s2 * jax.random.normal(k2, m2.shape)
+        return z1, z2, m1, s1
+
+    def next_posterior(self, feature, z2_prev, action_prev, key):
+        k1, k2 = jax.random.split(key)
+        m1, s1 = self.z1_posterior(feature, z2_prev, action_prev)
+        z1 = m1 + s1 * jax.random.normal(k1, m1.shape)
+        m2, s2 = self.z2_next(z1, z2_prev, action_prev)
+        z2 = m2 + s2 * jax.random.normal(k2, m2.shape)
+        return z1, z2, m1, s1
+
+    def prior1(self, z2_prev, action_prev):
+        return self.z1_prior(z2_prev, action_prev)
+
+    def reward_dist(self, z, action, z_next):
+        mean, std = self.reward(z, action, z_next)
+        return mean[..., 0], std[..., 0]
+
+
+class Critic(nn.Module):
+    hidden: tuple
+
+    @nn.compact
+    def __call__(self, z, action):
+        x = jnp.concatenate([z, action], -1)
+        return MLP(self.hidden, 1)(x)[..., 0], MLP(self.hidden, 1)(x)[..., 0]
+
+
+class Actor(nn.Module):
+    hidden: tuple
+    action_size: int
+    log_std_min: float
+    log_std_max: float
+
+    @nn.compact
+    def __call__(self, x):
+        mean, log_std = jnp.split(MLP(self.hidden, 2 * self.action_size)(x), 2, -1)
+        return mean, jnp.clip(log_std, self.log_std_min, self.log_std_max)
+
+
+def _nets(config: Config, spec):
+    model = LatentModel(config, _image_shape(spec))
+    actor = Actor(tuple(config.hidden), spec.action_size, config.log_std_min, config.log_std_max)
+    critic = Critic(tuple(config.hidden))
+    return model, actor, critic
+
+
+def _image_shape(spec) -> tuple:
+    """(H, W, C) of the model's images; several cameras [K, H, W, 3] are stacked along channels."""
+    shape = tuple(spec.obs["pixels"].shape)
+    if len(shape) == 4:
+        return (shape[1], shape[2], shape[0] * shape[3])
+    return shape
+
+
+def _images(pixels, spec):
+    """uint8 pixels [..., *obs shape] -> float32 [..., H, W, C] in [0, 1]."""
+    if len(spec.obs["pixels"].shape) == 4:
+        pixels = jnp.moveaxis(pixels, -4, -2)
+        pixels = pixels.reshape(pixels.shape[:-2] + (-1,))
+    return pixels.astype(jnp.float32) / 255.0
+
+
+# ----------------------------------------------------------------------------- state
+
+
+@struct.dataclass
+class AgentState:
+    model: Any  # latent variable model params (encoder, latent Gaussians, decoder, reward)
+    actor: Any
+    critic: Any
+    target_critic: Any
+    log_alpha: jax.Array
+    model_opt: Any
+    actor_opt: Any
+    critic_opt: Any
+    alpha_opt: Any
+    step: jax.Array  # int32 actor-critic updates done
+    model_step: jax.Array  # int32 model updates done (pre-training included)
+    config: Config = struct.field(pytree_node=False)
+    spec: Any = struct.field(pytree_node=False)
+
+
+@struct.dataclass
+class ActorCarry:
+    frames: jax.Array  # uint8 [N, history_length, *pixels shape], oldest first, newest last
+    actions: jax.Array  # float32 [N, history_length - 1, A], the actions taken at frames[:, :-1]
+
+
+def _adam(config: Config, lr: float):
+    tx = optax.adam(lr)
+    if config.max_grad_norm > 0:
+        tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
+    return tx
+
+
+def init(key, spec, config: Config) -> AgentState:
+    if not spec.has_pixels:
+        raise ValueError("slac learns from pixels; use a pixel env (e.g. 'stack_pixels', 'cheetah_run_pixels')")
+    if config.history_length < 1:
+        raise ValueError(f"history_length={config.history_length} must be >= 1")
+    if not 1 <= config.model_batch_size <= config.batch_size:
+        raise ValueError(f"model_batch_size={config.model_batch_size} must be in [1, batch_size={config.batch_size}]")
+    model, actor, critic = _nets(config, spec)
+    k_model, k_actor, k_critic = jax.random.split(key, 3)
+    a = jnp.zeros((1, spec.action_size))
+    model_params = model.init(k_model, jnp.zeros((1,) + _image_shape(spec)), a)
+    actor_in = config.history_length * config.feature_size + (config.history_length - 1) * spec.action_size
+    actor_params = actor.init(k_actor, jnp.zeros((1, actor_in)))
+    critic_params = critic.init(k_critic, jnp.zeros((1, config.latent1_size + config.latent2_size)), a)
+    log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
+    return AgentState(
+        model=model_params, actor=actor_params, critic=critic_params, target_critic=critic_params,
+        log_alpha=log_alpha, model_opt=_adam(config, config.model_lr).init(model_params),
+        actor_opt=_adam(config, config.actor_lr).init(actor_params),
+        critic_opt=_adam(config, config.critic_lr).init(critic_params),
+        alpha_opt=_adam(config, config.alpha_lr).init(log_alpha),
+        step=jnp.zeros((), jnp.int32), model_step=jnp.zeros((), jnp.int32), config=config, spec=spec,
+    )
+
+
+def sequence_length(config: Config) -> int:
+    return config.history_length + 1
+
+
+def batch_size(config: Config) -> int:
+    return config.batch_size
+
+
+def pretrain_steps(config: Config) -> int:
+    return config.pretrain_steps
+
+
+# ----------------------------------------------------------------------------- acting
+
+
+def init_carry(state: AgentState, num_envs: int) -> ActorCarry:
+    h, spec = state.config.history_length, state.spec
+    pixels = spec.obs["pixels"]
+    return ActorCarry(frames=jnp.zeros((num_envs, h) + tuple(pixels.shape), pixels.dtype),
+                      actions=jnp.zeros((num_envs, h - 1, spec.action_size), jnp.float32))
+
+
+def _actor_input(features, actions):
+    """features [B, H, F] and actions [B, H - 1, A] -> [B, H * F + (H - 1) * A]."""
+    return jnp.concatenate([features.reshape(features.shape[0], -1), actions.reshape(actions.shape[0], -1)], -1)
+
+
+def _sample_action(actor, params, x, key):
+    """Reparameterised tanh-Gaussian sample and its log-probability."""
+    mean, log_std = actor.apply(params, x)
+    std = jnp.exp(log_std)
+    u = mean + std * jax.random.normal(key, mean.shape)
+    log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), -1)
+    # log|d tanh(u)/du| = 2 * (log 2 - u - softplus(-2u)), numerically stable.
+    log_prob -= jnp.sum(2 * (jnp.log(2.0) - u - jax.nn.softplus(-2 * u)), -1)
+    return jnp.tanh(u), log_prob
+
+
+def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
+    """Slides each env's window by the new frame; an env that just reset fills it with that frame, zero actions."""
+    model, actor, _ = _nets(state.config, state.spec)
+    pixels = obs["pixels"]  # [N, *pixels shape] uint8
+    reset = first > 0
+    expand = lambda m, x: m.reshape(m.shape + (1,) * (x.ndim - 1))
+    shifted = jnp.concatenate([carry.frames[:, 1:], pixels[:, None]], 1)
+    filled = jnp.broadcast_to(pixels[:, None], carry.frames.shape)
+    frames = jnp.where(expand(reset, carry.frames), filled, shifted)
+    actions = jnp.where(expand(reset, carry.actions), 0.0, carry.actions)
+    features = model.apply(state.model, _images(frames, state.spec), method=LatentModel.encode)
+    x = _actor_input(features, actions)
+    if explore:
+        action, _ = _sample_action(actor, state.actor, x, key)
+    else:
+        action = jnp.tanh(actor.apply(state.actor, x)[0])
+    actions = jnp.concatenate([actions, action[:, None]], 1)[:, 1:]
+    return action, ActorCarry(frames=frames, actions=actions)
+
+
+# ----------------------------------------------------------------------------- model
+
+
+def _posterior(model, params, features, actions, key):
+    """Filters latents along a sequence: features [L, B, F], actions [L, B, A] -> z1, z2, q(z1) mean, std [L, B, .]."""
+    k0, k_rest = jax.random.split(key)
+    first = model.apply(params, features[0], k0, method=LatentModel.first_posterior)
+
+    def step(z2_prev, inputs):
+        feature, action_prev, k = inputs
+        out = model.apply(params, feature, z2_prev, action_prev, k, method=LatentModel.next_posterior)
+        return out[1], out
+
+    keys = jax.random.split(k_rest, features.shape[0] - 1)
+    _, rest = jax.lax.scan(step, first[1], (features[1:], actions[:-1], keys))
+    return tuple(jnp.concatenate([a[None], b], 0) for a, b in zip(first, rest))
+
+
+def _gaussian_log_prob(x, mean, std):
+    return -0.5 * ((x - mean) / std) ** 2 - jnp.log(std) - 0.5 * jnp.log(2 * jnp.pi)
+
+
+def _kl(m_q, s_q, m_p, s_p):
+    """KL(N(m_q, s_q) || N(m_p, s_p)) summed over the last axis."""
+    return jnp.sum(jnp.log(s_p / s_q) + (s_q ** 2 + (m_q - m_p) ** 2) / (2 * s_p ** 2) - 0.5, -1)
+
+
+def model_loss(params, state: AgentState, batch, key):
+    """Negative ELBO plus negative reward log-likelihood, summed over time, averaged over sequences."""
+    cfg, spec = state.config, state.spec
+    model, _, _ = _nets(cfg, spec)
+    images = _images(batch["obs"]["pixels"], spec)  # [L, B, H, W, C]
+    actions, mask = batch["action"], batch["mask"]  # [L, B, A], [L, B]
+    features = model.apply(params, images, method=LatentModel.encode)
+    z1, z2, m_q, s_q = _posterior(model, params, features, actions, key)
+    # Prior of z1: N(0, I) at the first step, p(z1_t | z2_{t-1}, a_{t-1}) after.
+    m_p, s_p = model.apply(params, z2[:-1], actions[:-1], method=LatentModel.prior1)
+    m_p = jnp.concatenate([jnp.zeros_like(m_p[:1]), m_p], 0)
+    s_p = jnp.concatenate([jnp.ones_like(s_p[:1]), s_p], 0)
+    kl = _kl(m_q, s_q, m_p, s_p)  # [L, B]
+    z = jnp.concatenate([z1, z2], -1)
+    recon = model.apply(params, z, method=LatentModel.decode)
+    log_lik = jnp.sum(_gaussian_log_prob(images, recon, cfg.decoder_std), (-3, -2, -1))  # [L, B]
+    r_mean, r_std = model.apply(params, z[:-1], actions[:-1], z[1:], method=LatentModel.reward_dist)
+    reward = batch["reward"][1:]
+    r_log_lik = _gaussian_log_prob(reward, r_mean, r_std)  # [L - 1, B]
+    elbo = jnp.sum(mask * (log_lik - kl), 0) + jnp.sum(mask[1:] * r_log_lik, 0)
+    loss = -jnp.mean(elbo)
+    frames = jnp.maximum(mask.sum(), 1.0)
+    pixels_per_frame = math.prod(images.shape[-3:])
+    metrics = dict(
+        model_loss=loss,
+        kl=jnp.sum(mask * kl) / frames,
+        image_log_lik=jnp.sum(mask * log_lik) / frames,
+        image_mse=jnp.sum(mask[..., None, None, None] * (images - recon) ** 2) / (frames * pixels_per_frame),
+        reward_mse=jnp.sum(mask[1:] * (reward - r_mean) ** 2) / jnp.maximum(mask[1:].sum(), 1.0),
+    )
+    return loss, metrics
+
+
+def _model_step(state: AgentState, batch, key):
+    cfg = state.config
+    sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
+    grads, metrics = jax.grad(model_loss, has_aux=True)(state.model, state, sub, key)
+    updates, model_opt = _adam(cfg, cfg.model_lr).update(grads, state.model_opt, state.model)
+    state = state.replace(model=optax.apply_updates(state.model, updates), model_opt=model_opt,
+                          model_step=state.model_step + 1)
+    return state, metrics
+
+
+def pretrain_update(state: AgentState, batch, key):
+    """One model-only update (the phase between warm-up and acting with the learned policy)."""
+    return _model_step(state, batch, key)
+
+
+# ----------------------------------------------------------------------------- actor-critic
+
+
+def _ac_inputs(state: AgentState, batch, key):
+    """Posterior latents and actor inputs for the last transition of each sequence (no gradient into the model)."""
+    cfg, spec = state.config, state.spec
+    model, _, _ = _nets(cfg, spec)
+    h = cfg.history_length
+    images = _images(batch["obs"]["pixels"], spec)
+    features = model.apply(state.model, images, method=LatentModel.encode)  # [L, B, F]
+    z1, z2, _, _ = _posterior(model, state.model, features, batch["action"], key)
+    z = jax.lax.stop_gradient(jnp.concatenate([z1, z2], -1))
+    features = jax.lax.stop_gradient(jnp.moveaxis(features, 0, 1))  # [B, L, F]
+    actions = jnp.moveaxis(batch["action"], 0, 1)  # [B, L, A]
+    return dict(
+        z=z[h - 1], next_z=z[h],
+        x=_actor_input(features[:, :h], actions[:, :h - 1]),
+        next_x=_actor_input(features[:, 1:], actions[:, 1:h]),
+        action=batch["action"][h - 1],
+        reward=batch["reward"][h] * cfg.reward_scale,
+        discount=1.0 - batch["terminal"][h],
+        weight=batch["mask"][h],  # 1 while the whole sequence lies in one episode
+    )
+
+
+def _wmean(x, w):
+    return jnp.sum(w * x) / jnp.maximum(w.sum(), 1.0)
+
+
+def critic_loss(critic_params, state: AgentState, tr, key):
+    cfg = state.config
+    _, actor, critic = _nets(cfg, state.spec)
+    next_action, next_log_prob = _sample_action(actor, state.actor, tr["next_x"], key)
+    tq1, tq2 = critic.apply(state.target_critic, tr["next_z"], next_action)
+    target_v = jnp.minimum(tq1, tq2) - jnp.exp(state.log_alpha) * next_log_prob
+    target = jax.lax.stop_gradient(tr["reward"] + cfg.gamma * tr["discount"] * target_v)
+    q1, q2 = critic.apply(critic_params, tr["z"], tr["action"])
+    loss = _wmean(0.5 * ((q1 - target) ** 2 + (q2 - target) ** 2), tr["weight"])
+    return loss, dict(critic_loss=loss, q_mean=_wmean(q1, tr["weight"]))
+
+
+def actor_loss(actor_params, state: AgentState, tr, key):
+    _, actor, critic = _nets(state.config, state.spec)
+    action, log_prob = _sample_action(actor, actor_params, tr["x"], key)
+    q1, q2 = critic.apply(state.critic, tr["z"], action)
+    loss = _wmean(jnp.exp(state.log_alpha) * log_prob - jnp.minimum(q1, q2), tr["weight"])
+    return loss, dict(actor_loss=loss, entropy=-_wmean(log_prob, tr["weight"]))
+
+
+def alpha_loss(log_alpha, state: AgentState, entropy):
+    target = -state.config.target_entropy_scale * state.spec.action_size
+    # Gradient raises alpha when entropy is below target, lowers it when above.
+    return log_alpha * jax.lax.stop_gradient(entropy - target)
+
+
+def _actor_critic_step(state: AgentState, batch, key):
+    cfg = state.config
+    k_latent, k_critic, k_actor = jax.random.split(key, 3)
+    tr = _ac_inputs(state, batch, k_latent)
+    # All three gradients at the pre-update parameters, as in the paper's implementation.
+    c_grads, metrics = jax.grad(critic_loss, has_aux=True)(state.critic, state, tr, k_critic)
+    a_grads, a_metrics = jax.grad(actor_loss, has_aux=True)(state.actor, state, tr, k_actor)
+    alpha_grad = jax.grad(alpha_loss)(state.log_alpha, state, a_metrics["entropy"])
+    updates, critic_opt = _adam(cfg, cfg.critic_lr).update(c_grads, state.critic_opt, state.critic)
+    critic = optax.apply_updates(state.critic, updates)
+    updates, actor_opt = _adam(cfg, cfg.actor_lr).update(a_grads, state.actor_opt, state.actor)
+    actor = optax.apply_updates(state.actor, updates)
+    updates, alpha_opt = _adam(cfg, cfg.alpha_lr).update(alpha_grad, state.alpha_opt, state.log_alpha)
+    log_alpha = optax.apply_updates(state.log_alpha, updates)
+    state = state.replace(
+        critic=critic, critic_opt=critic_opt, target_critic=optax.incremental_update(critic, state.target_critic, cfg.tau),
+        actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt, step=state.step + 1)
+    metrics.update(a_metrics, alpha=jnp.exp(log_alpha))
+    return state, metrics
+
+
+def update(state: AgentState, batch, key):
+    """One model update (first model_batch_size sequences), then one actor-critic update (all sequences)."""
+    k_model, k_ac = jax.random.split(key)
+    state, metrics = _model_step(state, batch, k_model)
+    state, ac_metrics = _actor_critic_step(state, batch, k_ac)
+    metrics.update(ac_metrics)
+    return state, metrics
