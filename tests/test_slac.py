@@ -1,0 +1,198 @@
+"""SLAC on synthetic uint8 image batches: tiny sizes, CPU, one compile of act and update each."""
+from __future__ import annotations
+
+import collections
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.core import EnvSpec
+from jaxrl_stack import replay as rb
+from jaxrl_stack.agents import slac
+
+SIDE, ACTIONS, ENVS = 8, 2, 3
+SPEC = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((SIDE, SIDE, 3), jnp.uint8)}, action_size=ACTIONS,
+               episode_length=20, action_repeat=1)
+CFG = slac.Config(history_length=3, feature_size=8, base_depth=2, latent1_size=2, latent2_size=4, model_hidden=8,
+                  hidden=(8,), batch_size=6, model_batch_size=3, pretrain_steps=2, model_lr=3e-3)
+TRACES = collections.Counter()
+
+
+def _counted(name, fn):
+    def wrapped(*args):
+        TRACES[name] += 1
+        return fn(*args)
+    return wrapped
+
+
+UPDATE = jax.jit(_counted("update", slac.update))
+ACT = jax.jit(_counted("act", slac.act), static_argnums=5)
+
+
+def _batch(key, length, batch):
+    """Smooth moving blobs (learnable) as uint8 frames [L, B, H, W, 3], with actions and rewards."""
+    k1, k2 = jax.random.split(key)
+    centre = jax.random.uniform(k1, (batch, 2), minval=1, maxval=SIDE - 1)
+    actions = jax.random.uniform(k2, (length, batch, ACTIONS), minval=-1, maxval=1)
+    pos = centre + jnp.cumsum(actions, 0) * 0.5  # [L, B, 2]
+    grid = jnp.arange(SIDE, dtype=jnp.float32)
+    dy = (grid[None, None, :, None] - pos[..., 0, None, None]) ** 2
+    dx = (grid[None, None, None, :] - pos[..., 1, None, None]) ** 2
+    blob = jnp.exp(-(dx + dy) / 4.0)  # [L, B, H, W]
+    pixels = (255 * jnp.stack([blob, 1 - blob, 0.5 * blob], -1)).astype(jnp.uint8)
+    reward = jnp.concatenate([jnp.zeros((1, batch)), -jnp.abs(actions[:-1]).sum(-1)], 0)
+    return dict(obs={"pixels": pixels}, action=actions, reward=reward, terminal=jnp.zeros((length, batch)),
+                first=jnp.zeros((length, batch)), mask=jnp.ones((length, batch)))
+
+
+@pytest.fixture(scope="module")
+def state():
+    return jax.jit(lambda k: slac.init(k, SPEC, CFG))(jax.random.PRNGKey(0))
+
+
+@pytest.fixture(scope="module")
+def batch():
+    return _batch(jax.random.PRNGKey(1), slac.sequence_length(CFG), slac.batch_size(CFG))
+
+
+def test_paper_sized_network_shapes():
+    """The default config on 64x64x3: 256 features, z1 32, z2 256, 64x64x3 decoder means (shapes only)."""
+    spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((64, 64, 3), jnp.uint8)}, action_size=6, episode_length=250,
+                   action_repeat=4)
+    cfg = slac.Config()
+    state = jax.eval_shape(lambda k: slac.init(k, spec, cfg), jax.random.PRNGKey(0))
+    model, actor, critic = slac._nets(cfg, spec)
+    images = jax.ShapeDtypeStruct((9, 2, 64, 64, 3), jnp.float32)
+    feats = jax.eval_shape(lambda p, x: model.apply(p, x, method=slac.LatentModel.encode), state.model, images)
+    assert (feats.shape, feats.dtype) == ((9, 2, 256), jnp.float32)
+    z = jax.ShapeDtypeStruct((9, 2, 288), jnp.float32)
+    recon = jax.eval_shape(lambda p, z: model.apply(p, z, method=slac.LatentModel.decode), state.model, z)
+    assert (recon.shape, recon.dtype) == ((9, 2, 64, 64, 3), jnp.float32)
+    x = jax.ShapeDtypeStruct((2, 8 * 256 + 7 * 6), jnp.float32)
+    mean, log_std = jax.eval_shape(actor.apply, state.actor, x)
+    assert mean.shape == log_std.shape == (2, 6)
+    assert slac.sequence_length(cfg) == 9 and slac.batch_size(cfg) == 256 and cfg.model_batch_size == 32
+    assert slac.pretrain_steps(cfg) == 100_000
+    carry = jax.eval_shape(lambda s: slac.init_carry(s, 4), state)
+    assert carry.frames.shape == (4, 8, 64, 64, 3) and carry.frames.dtype == jnp.uint8
+    assert carry.actions.shape == (4, 7, 6) and carry.actions.dtype == jnp.float32
+
+
+def test_network_output_shapes_and_dtypes(state, batch):
+    model, actor, critic = slac._nets(CFG, SPEC)
+    length, b = slac.sequence_length(CFG), slac.batch_size(CFG)
+    images = slac._images(batch["obs"]["pixels"], SPEC)
+    assert images.dtype == jnp.float32 and float(images.max()) <= 1.0 and float(images.min()) >= 0.0
+    feats = model.apply(state.model, images, method=slac.LatentModel.encode)
+    assert (feats.shape, feats.dtype) == ((length, b, CFG.feature_size), jnp.float32)
+    z1, z2, m1, s1 = slac._posterior(model, state.model, feats, batch["action"], jax.random.PRNGKey(2))
+    assert z1.shape == m1.shape == s1.shape == (length, b, CFG.latent1_size)
+    assert z2.shape == (length, b, CFG.latent2_size)
+    assert all(x.dtype == jnp.float32 for x in (z1, z2, m1, s1)) and bool(jnp.all(s1 > 0))
+    m_p, s_p = model.apply(state.model, z2[:-1], batch["action"][:-1], method=slac.LatentModel.prior1)
+    assert m_p.shape == s_p.shape == (length - 1, b, CFG.latent1_size) and bool(jnp.all(s_p > 0))
+    z = jnp.concatenate([z1, z2], -1)
+    recon = model.apply(state.model, z, method=slac.LatentModel.decode)
+    assert (recon.shape, recon.dtype) == ((length, b, SIDE, SIDE, 3), jnp.float32)
+    r_mean, r_std = model.apply(state.model, z[:-1], batch["action"][:-1], z[1:], method=slac.LatentModel.reward_dist)
+    assert r_mean.shape == r_std.shape == (length - 1, b) and bool(jnp.all(r_std > 0))
+    tr = slac._ac_inputs(state, batch, jax.random.PRNGKey(3))
+    h = CFG.history_length
+    assert tr["x"].shape == tr["next_x"].shape == (b, h * CFG.feature_size + (h - 1) * ACTIONS)
+    assert tr["z"].shape == tr["next_z"].shape == (b, CFG.latent1_size + CFG.latent2_size)
+    mean, log_std = actor.apply(state.actor, tr["x"])
+    assert mean.shape == log_std.shape == (b, ACTIONS)
+    q1, q2 = critic.apply(state.critic, tr["z"], tr["action"])
+    assert q1.shape == q2.shape == (b,) and q1.dtype == jnp.float32
+
+
+def test_elbo_rises_on_fixed_batch(state, batch):
+    losses, elbo_terms = [], []
+    s = state
+    for i in range(40):
+        s, m = UPDATE(s, batch, jax.random.PRNGKey(100 + i))
+        losses.append(float(m["model_loss"]))
+        elbo_terms.append(float(m["image_log_lik"]) - float(m["kl"]))
+    assert all(np.isfinite(losses))
+    assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 1.0, losses
+    assert np.mean(elbo_terms[-5:]) > np.mean(elbo_terms[:5]), elbo_terms
+    assert int(s.model_step) == 40 and int(s.step) == 40
+
+
+def test_update_keeps_state_structure_and_traces_once(state, batch):
+    s1, m1 = UPDATE(state, batch, jax.random.PRNGKey(5))
+    masked = dict(batch, mask=batch["mask"].at[2:, :2].set(0.0), terminal=batch["terminal"].at[-1, 3].set(1.0))
+    s2, m2 = UPDATE(s1, masked, jax.random.PRNGKey(6))
+    assert TRACES["update"] == 1
+    assert jax.tree.structure(s2) == jax.tree.structure(state)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(s2)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+    for name in ("model_loss", "kl", "critic_loss", "actor_loss", "alpha", "entropy", "q_mean"):
+        assert m2[name].shape == () and m2[name].dtype == jnp.float32 and np.isfinite(float(m2[name])), name
+    pre_state, pre_metrics = jax.jit(slac.pretrain_update)(state, batch, jax.random.PRNGKey(7))
+    assert int(pre_state.model_step) == 1 and int(pre_state.step) == 0
+    assert jax.tree.structure(pre_state) == jax.tree.structure(state)
+
+
+def test_actor_carry_resets_on_first(state):
+    key = jax.random.PRNGKey(8)
+    frames = jax.random.randint(key, (4, ENVS, SIDE, SIDE, 3), 0, 256).astype(jnp.uint8)
+    carry = slac.init_carry(state, ENVS)
+    a0, carry = ACT(state, carry, {"pixels": frames[0]}, jnp.ones(ENVS), key, True)
+    assert a0.shape == (ENVS, ACTIONS) and a0.dtype == jnp.float32 and bool(jnp.all(jnp.abs(a0) <= 1))
+    assert bool(jnp.all(carry.frames == frames[0][:, None]))  # every slot holds the first frame
+    np.testing.assert_allclose(carry.actions[:, -1], a0)
+    np.testing.assert_allclose(carry.actions[:, :-1], 0.0)
+    a1, carry = ACT(state, carry, {"pixels": frames[1]}, jnp.zeros(ENVS), key, True)
+    a2, carry = ACT(state, carry, {"pixels": frames[2]}, jnp.array([0.0, 1.0, 0.0]), key, False)
+    assert TRACES["act"] == 2  # explore=True and explore=False, each traced once
+    # Env 1 restarted: its window is the new frame only, and no past actions.
+    assert bool(jnp.all(carry.frames[1] == frames[2][1]))
+    np.testing.assert_allclose(carry.actions[1, :-1], 0.0)
+    np.testing.assert_allclose(carry.actions[1, -1], a2[1])
+    # Envs 0 and 2 slide: frames (0, 1, 2), actions (a1, a2).
+    for n in (0, 2):
+        for slot in range(3):
+            assert bool(jnp.all(carry.frames[n, slot] == frames[slot][n]))
+        np.testing.assert_allclose(carry.actions[n], jnp.stack([a1[n], a2[n]]))
+    # The policy of an env depends only on its own window.
+    b2, _ = ACT(state, carry, {"pixels": frames[3].at[0].set(0)}, jnp.zeros(ENVS), key, False)
+    b3, _ = ACT(state, carry, {"pixels": frames[3]}, jnp.zeros(ENVS), key, False)
+    np.testing.assert_allclose(b2[1:], b3[1:], rtol=1e-6)
+
+
+def test_replay_sequences_never_cross_an_episode_start():
+    """Episodes of random lengths in a wrapped ring buffer; every masked-in step stays in the starting episode."""
+    length = slac.sequence_length(slac.Config())
+    rng = np.random.default_rng(0)
+    example = dict(obs={"pixels": jax.ShapeDtypeStruct((SIDE, SIDE, 3), jnp.uint8)},
+                   action=jax.ShapeDtypeStruct((ACTIONS,), jnp.float32), reward=jax.ShapeDtypeStruct((), jnp.float32),
+                   terminal=jax.ShapeDtypeStruct((), jnp.float32), first=jax.ShapeDtypeStruct((), jnp.float32),
+                   episode=jax.ShapeDtypeStruct((), jnp.int32))
+    state = rb.init(example, 40, 2)
+    episode, left, next_id = np.zeros(2, np.int32), np.zeros(2, np.int32), 0
+    for t in range(97):  # wraps the 40-row buffer
+        first = left == 0
+        for n in np.flatnonzero(first):
+            episode[n], left[n], next_id = next_id, rng.integers(3, 15), next_id + 1
+        left -= 1
+        step = dict(obs={"pixels": jnp.full((2, SIDE, SIDE, 3), t % 256, jnp.uint8)}, action=jnp.zeros((2, ACTIONS)),
+                    reward=jnp.zeros(2), terminal=jnp.zeros(2), first=jnp.asarray(first, jnp.float32),
+                    episode=jnp.asarray(episode))
+        state = rb.add(state, step)
+    sample = jax.jit(rb.sample, static_argnums=(2, 3))
+    full = 0
+    for i in range(5):
+        s = jax.device_get(sample(state, jax.random.PRNGKey(i), 64, length))
+        mask, ep, first = s["mask"], s["episode"], s["first"]
+        assert mask.shape == (length, 64) and s["obs"]["pixels"].dtype == np.uint8
+        assert np.all(mask[0] == 1) and np.all(np.diff(mask, axis=0) <= 0)  # a prefix of each sequence
+        assert np.all((ep == ep[0]) | (mask == 0))
+        assert np.all((first[1:] == 0) | (mask[1:] == 0))
+        # Frames are chronological within the kept part (time stamps t % 256 increase by one).
+        t = s["obs"]["pixels"][:, :, 0, 0, 0].astype(int)
+        assert np.all((np.diff(t, axis=0) % 256 == 1) | (mask[1:] == 0))
+        full += int(mask.all(0).sum())
+    assert full > 0.5 * 5 * 64
