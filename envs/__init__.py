@@ -21,6 +21,7 @@ _REGISTRY = {
     "humanoid_run": "envs.locomotion:FACTORIES.humanoid_run",
     "finger_spin": "envs.locomotion:FACTORIES.finger_spin",
     "reacher_easy": "envs.locomotion:FACTORIES.reacher_easy",
+    "toy_point": "envs.toy:make",
     "stack": "envs.stack:make",
     "stack_pixels": "envs.pixels:FACTORIES.stack_pixels",
     "cartpole_swingup_pixels": "envs.pixels:FACTORIES.cartpole_swingup_pixels",

@@ -1,0 +1,115 @@
+"""Loop: one trace of the chunk, determinism for a seed, sweep equivalence, run-folder outputs."""
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from jaxrl_stack import loop, train
+from jaxrl_stack.agents import sac
+from jaxrl_stack.config import resolve
+
+CFG = loop.TrainConfig(total_steps=400, num_envs=4, warmup_steps=80, updates_per_step=2, eval_every=100,
+                       eval_episodes=3)
+AGENT_CFG = sac.Config(hidden=(32, 32), batch_size=32)
+
+
+@pytest.fixture(scope="module")
+def program():
+    env = envs.make("toy_point", episode_length=20)
+    return loop.build(env, sac, AGENT_CFG, CFG)
+
+
+def _run(program, seed, chunks=3):
+    chunk = jax.jit(program.chunk)
+    carry = jax.jit(program.init)(jax.random.PRNGKey(seed))
+    out = []
+    for _ in range(chunks):
+        carry, m = chunk(carry)
+        out.append(jax.device_get(m))
+    return carry, out, chunk
+
+
+def test_chunk_traced_once_and_updates_run(program):
+    traces = []
+
+    def counted(c):
+        traces.append(1)
+        return program.chunk(c)
+
+    chunk = jax.jit(counted)
+    carry = jax.jit(program.init)(jax.random.PRNGKey(0))
+    for _ in range(4):
+        carry, m = chunk(carry)
+    assert len(traces) == 1
+    assert int(carry.agent.step) > 0 and float(m["updates"]) == program.steps_per_chunk * CFG.updates_per_step
+    assert np.isfinite(float(m["critic_loss"]))
+
+
+def test_deterministic_for_a_seed(program):
+    _, a, _ = _run(program, 3)
+    _, b, _ = _run(program, 3)
+    _, c, _ = _run(program, 4)
+    for x, y in zip(a, b):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    assert not np.allclose(a[-1]["critic_loss"], c[-1]["critic_loss"])
+
+
+def test_sweep_seed_matches_single_run(program):
+    chunk = jax.jit(jax.vmap(program.chunk))
+    carry = jax.jit(jax.vmap(program.init))(jax.vmap(jax.random.PRNGKey)(np.arange(2, 5)))
+    swept = []
+    for _ in range(3):
+        carry, m = chunk(carry)
+        swept.append(jax.device_get(m))
+    for i, seed in enumerate((2, 3, 4)):
+        _, single, _ = _run(program, seed)
+        for s_row, row in zip(swept, single):
+            for k in row:
+                np.testing.assert_allclose(s_row[k][i], row[k], rtol=2e-4, atol=1e-5, err_msg=f"seed {seed} {k}")
+
+
+def test_train_writes_run_folder(tmp_path):
+    run = resolve("toy_point", "sac", seed=0, overrides={
+        "train.total_steps": 200, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.hidden": "16,16", "agent.batch_size": 16, "env.episode_length": 10})
+    final = train.train(run, tmp_path, progress=False, log=lambda m: None)
+    cfg = json.load(open(tmp_path / "config.json"))
+    assert cfg["agent_config"]["hidden"] == [16, 16] and cfg["train"]["num_envs"] == 2
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert len(rows) == 2
+    for col in ("env_steps", "wall_time", "sps", "episode_return", "eval_return", "critic_loss", "actor_loss"):
+        assert col in rows[0]
+    assert (tmp_path / "checkpoint").exists() and (tmp_path / "returns.png").exists()
+    assert final["env_steps"] == 200
+    # The checkpoint restores to the same parameters.
+    from jaxrl_stack import checkpoint
+    _, module, spec, _ = train.build(run)
+    fresh = module.init(jax.random.PRNGKey(123), spec, run.agent_config)
+    restored = checkpoint.restore(tmp_path / "checkpoint", fresh)
+    assert not np.allclose(jax.tree.leaves(fresh.actor)[0], jax.tree.leaves(restored.actor)[0])
+
+
+def test_sweep_writes_per_seed_and_summary(tmp_path):
+    run = resolve("toy_point", "sac", seed=5, overrides={
+        "train.total_steps": 100, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10,
+        "train.checkpoint": False})
+    train.train(run, tmp_path, progress=False, seeds=2, log=lambda m: None)
+    for s in (5, 6):
+        assert len(list(csv.DictReader(open(tmp_path / f"seed_{s}" / "metrics.csv")))) == 1
+    summary = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert {"eval_return_mean", "eval_return_std"} <= set(summary[0])
+
+
+def test_nan_stops_with_message_and_keeps_files(tmp_path):
+    run = resolve("toy_point", "sac", seed=0, overrides={
+        "train.total_steps": 200, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "agent.lr": "1e30",
+        "env.episode_length": 10, "train.checkpoint": False})
+    with pytest.raises(train.TrainingError, match=r"non-finite \w+ .* at env step \d+"):
+        train.train(run, tmp_path, progress=False, log=lambda m: None)
+    assert (tmp_path / "config.json").exists() and (tmp_path / "metrics.csv").exists()
