@@ -1,0 +1,172 @@
+"""TD-MPC: the planner on an analytic model, TOLD learning, tracing, warm starts and shapes."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.core import EnvSpec
+from jaxrl_stack.agents import tdmpc
+
+OBS, ACT = 4, 2
+SPEC = EnvSpec(obs=jax.ShapeDtypeStruct((OBS,), jnp.float32), action_size=ACT, episode_length=50, action_repeat=1)
+SMALL = tdmpc.Config(horizon=3, iterations=3, num_samples=32, num_elites=8, mixture_coef=0.25, batch_size=16,
+                     latent_dim=8, enc_dim=32, mlp_dim=32)
+N = 3  # envs in every act call, so that all tests share one compilation
+TRACES = {"act": 0, "eval": 0, "update": 0}
+
+
+def _counted(name, fn):
+    def wrapped(*args):
+        TRACES[name] += 1
+        return fn(*args)
+    return wrapped
+
+
+ACT_EXPLORE = jax.jit(_counted("act", lambda s, c, o, f, k: tdmpc.act(s, c, o, f, k, True)))
+ACT_EVAL = jax.jit(_counted("eval", lambda s, c, o, f, k: tdmpc.act(s, c, o, f, k, False)))
+UPDATE = jax.jit(_counted("update", tdmpc.update))
+
+
+# A point mass moved by velocity commands: z' = z + 0.5 a, reward -20 |z'|^2, so the best first
+# action drives z to the origin at once: a* = clip(-2 z, -1, 1) in each coordinate.
+Z = jnp.array([[0.2, -0.3], [3.0, -2.0], [0.45, 0.0], [-0.1, 1.0]])
+OPTIMUM = jnp.clip(-2.0 * Z, -1.0, 1.0)
+
+
+def point_mass(z, a):
+    z_next = z + 0.5 * a
+    return z_next, -20.0 * jnp.sum(z_next ** 2, -1)
+
+
+def zero_value(z, key):
+    return jnp.zeros(z.shape[:-1])
+
+
+def zero_policy(z, key):
+    return jnp.zeros(z.shape[:-1] + (2,))
+
+
+def optimal_policy(z, key):
+    return jnp.clip(-2.0 * z, -1.0, 1.0)
+
+
+def _plan(config, policy, key=0):
+    init_mean = jnp.zeros((Z.shape[0], config.horizon, 2))
+    fn = jax.jit(lambda k: tdmpc.plan(config, Z, init_mean, config.min_std, k, point_mass, zero_value, policy))
+    return fn(jax.random.PRNGKey(key))
+
+
+def test_planner_finds_point_mass_optimum():
+    config = tdmpc.Config(iterations=30)
+    mean, std, elites, score = _plan(config, zero_policy)
+    np.testing.assert_allclose(mean[:, 0], OPTIMUM, atol=0.06)
+    assert mean.shape == (4, 5, 2) and std.shape == (4, 5, 2)
+    assert elites.shape == (4, 64, 5, 2) and score.shape == (4, 64)
+    np.testing.assert_allclose(score.sum(-1), 1.0, rtol=1e-5)
+
+
+def test_planner_uses_policy_rollouts():
+    # With the default 6 iterations the Gaussian samples alone stop short; good policy roll-outs win.
+    mean, *_ = _plan(tdmpc.Config(), optimal_policy)
+    np.testing.assert_allclose(mean[:, 0], OPTIMUM, atol=0.03)
+
+
+def _fixed_batch(key, length, batch):
+    """Sequences from a linear system with reward = first obs coordinate; one sequence cut by the mask."""
+    k_obs, k_act = jax.random.split(key)
+    obs0 = jax.random.normal(k_obs, (batch, OBS))
+    actions = jax.random.uniform(k_act, (length, batch, ACT), minval=-1, maxval=1)
+    obs = [obs0]
+    for t in range(length - 1):
+        obs.append(0.9 * obs[-1] + 0.3 * jnp.pad(actions[t], ((0, 0), (0, OBS - ACT))))
+    obs = jnp.stack(obs)
+    reward = jnp.concatenate([jnp.zeros((1, batch)), obs[1:, :, 0]], 0)
+    mask = jnp.ones((length, batch)).at[2:, 0].set(0.0)
+    return dict(obs=obs, action=actions, reward=reward, terminal=jnp.zeros((length, batch)),
+                first=jnp.zeros((length, batch)), mask=mask)
+
+
+def test_told_losses_fall_on_fixed_batch():
+    state = tdmpc.init(jax.random.PRNGKey(0), SPEC, SMALL)
+    batch = _fixed_batch(jax.random.PRNGKey(1), tdmpc.sequence_length(SMALL), SMALL.batch_size)
+    history = []
+    for i in range(150):
+        state, metrics = UPDATE(state, batch, jax.random.PRNGKey(i))
+        history.append(jax.device_get(metrics))
+    first, last = history[0], history[-1]
+    assert last["reward_loss"] < 0.2 * first["reward_loss"]
+    assert last["total_loss"] < 0.5 * first["total_loss"]
+    assert last["value_loss"] < first["value_loss"]
+    assert all(np.isfinite(v) for m in history for v in m.values())
+    assert int(state.step) == 150
+
+
+def test_act_and_update_trace_once():
+    state = tdmpc.init(jax.random.PRNGKey(0), SPEC, SMALL)
+    carry = tdmpc.init_carry(state, N)
+    batch = _fixed_batch(jax.random.PRNGKey(1), tdmpc.sequence_length(SMALL), SMALL.batch_size)
+    for i in range(3):
+        key = jax.random.PRNGKey(i)
+        obs = jax.random.normal(key, (N, OBS))
+        first = jnp.array([1.0, 0.0, float(i % 2)])
+        _, carry = ACT_EXPLORE(state, carry, obs, first, key)
+        _, carry = ACT_EVAL(state, carry, obs, first, key)
+        state, _ = UPDATE(state, batch, key)
+    assert TRACES == {"act": 1, "eval": 1, "update": 1}
+
+
+def test_warm_start_resets_where_an_episode_ended():
+    state = tdmpc.init(jax.random.PRNGKey(0), SPEC, SMALL)
+    fresh = tdmpc.init_carry(state, N)
+    stale = tdmpc.ActorCarry(mean=jnp.full_like(fresh.mean, 0.9))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (N, OBS))
+    first = jnp.array([1.0, 0.0, 0.0])  # env 0 just reset, envs 1 and 2 are mid-episode
+    key = jax.random.PRNGKey(2)
+    a_fresh, c_fresh = ACT_EXPLORE(state, fresh, obs, first, key)
+    a_stale, c_stale = ACT_EXPLORE(state, stale, obs, first, key)
+    # Env 0 forgot the stale plan: same samples, same result as from a fresh carry.
+    np.testing.assert_allclose(a_stale[0], a_fresh[0], atol=1e-6)
+    np.testing.assert_allclose(c_stale.mean[0], c_fresh.mean[0], atol=1e-6)
+    # Env 1 kept its (shifted) plan, so its plan differs.
+    assert np.abs(np.asarray(c_stale.mean[1] - c_fresh.mean[1])).max() > 1e-3
+
+
+def test_output_shapes_and_ranges():
+    state = tdmpc.init(jax.random.PRNGKey(0), SPEC, SMALL)
+    assert tdmpc.sequence_length(SMALL) == SMALL.horizon + 1 and tdmpc.batch_size(SMALL) == SMALL.batch_size
+    carry = tdmpc.init_carry(state, N)
+    assert carry.mean.shape == (N, SMALL.horizon, ACT) and carry.mean.dtype == jnp.float32
+    obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (N, OBS))
+    for act in (ACT_EXPLORE, ACT_EVAL):
+        action, new = act(state, carry, obs, jnp.ones(N), jax.random.PRNGKey(2))
+        assert action.shape == (N, ACT) and action.dtype == jnp.float32
+        assert bool(jnp.all(jnp.abs(action) <= 1.0))
+        assert jax.tree.map(lambda x: (x.shape, x.dtype), new) == jax.tree.map(lambda x: (x.shape, x.dtype), carry)
+    batch = _fixed_batch(jax.random.PRNGKey(3), tdmpc.sequence_length(SMALL), SMALL.batch_size)
+    new_state, metrics = UPDATE(state, batch, jax.random.PRNGKey(4))
+    assert jax.tree.structure(new_state) == jax.tree.structure(state)
+    for name, value in metrics.items():
+        assert value.shape == () and value.dtype == jnp.float32, name
+
+
+def test_tdmpc2_switches_share_the_code_path():
+    config = tdmpc.Config(**{**SMALL.__dict__, "layer_norm_mish": True, "simnorm_dim": 4, "num_q": 5})
+    state = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)
+    world, _ = tdmpc._nets(state)
+    z = world.apply(state.world, jnp.ones((3, OBS)), method=tdmpc.World.encode)
+    np.testing.assert_allclose(z.reshape(3, -1, 4).sum(-1), 1.0, rtol=1e-5)  # SimNorm groups
+    qs = world.apply(state.world, z, jnp.zeros((3, ACT)), method=tdmpc.World.q)
+    assert qs.shape == (5, 3)
+    batch = _fixed_batch(jax.random.PRNGKey(1), tdmpc.sequence_length(config), config.batch_size)
+    state, metrics = jax.jit(tdmpc.update)(state, batch, jax.random.PRNGKey(2))
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    action, _ = jax.jit(tdmpc.act, static_argnums=5)(state, tdmpc.init_carry(state, 3), jnp.ones((3, OBS)),
+                                                     jnp.ones(3), jax.random.PRNGKey(3), True)
+    assert action.shape == (3, ACT)
+
+
+def test_bad_config_names_the_value():
+    with pytest.raises(ValueError, match="simnorm_dim"):
+        tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(latent_dim=50, simnorm_dim=8))
+    with pytest.raises(ValueError, match="num_elites"):
+        tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(num_samples=8, num_elites=64))
