@@ -1,0 +1,110 @@
+"""Throughput of the fused training program next to the raw env with random actions.
+
+For each --num-envs value, in one process: (1) env-steps/s of `vmap(env.step)` under
+`lax.scan` with uniform random actions; (2) env-steps/s of the full training chunk
+(act -> step -> replay add -> K updates) with updates running every step. Prints one
+JSON line per setting; the ratio train/env is the number to compare across machines.
+
+    python experiments/bench_loop.py --env cheetah_run --agent sac --num-envs 128 1024 \
+        --agent.batch_size 512 --train.updates_per_step 8
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from jaxrl_stack import agents, loop
+from jaxrl_stack.cli import _split_overrides
+from jaxrl_stack.config import resolve
+
+
+def env_rate(env, num_envs, steps, repeats=3):
+    spec = envs.spec(env)
+
+    @jax.jit
+    def run(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (num_envs, spec.action_size), minval=-1, maxval=1)
+            return jax.vmap(env.step)(s, a), None
+        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state
+
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    state = jax.block_until_ready(run(state, jax.random.PRNGKey(1)))
+    best = float("inf")
+    for r in range(repeats):
+        t = time.perf_counter()
+        state = jax.block_until_ready(run(state, jax.random.PRNGKey(r + 2)))
+        best = min(best, time.perf_counter() - t)
+    return num_envs * steps * spec.action_repeat / best
+
+
+def train_rate(run_cfg, steps, repeats=2):
+    env = envs.make(run_cfg.env, **run_cfg.env_options)
+    spec = envs.spec(env)
+    module = agents.get(run_cfg.agent)
+    per_iter = run_cfg.train.num_envs * spec.action_repeat
+    # Warm-up of exactly one chunk, so later chunks run updates on every step.
+    cfg = dataclasses.replace(run_cfg.train, eval_every=steps * per_iter, warmup_steps=steps * per_iter,
+                              total_steps=10 * steps * per_iter)
+    program = loop.build(env, module, run_cfg.agent_config, cfg, spec=spec)
+    carry = jax.jit(program.init)(jax.random.PRNGKey(0))
+    if program.pretrain is not None:
+        carry = carry.replace(pretrained=jnp.asarray(True))
+    chunk = jax.jit(program.chunk, donate_argnums=0)
+    t = time.perf_counter()
+    carry, _ = chunk(carry)
+    jax.block_until_ready(carry)
+    compile_and_warm = time.perf_counter() - t
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        carry, m = chunk(carry)
+        jax.block_until_ready(carry)
+        best = min(best, time.perf_counter() - t)
+    mem = None
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+        mem = stats.get("peak_bytes_in_use")
+    except Exception:
+        pass
+    return dict(train_sps=program.steps_per_chunk * per_iter / best, first_chunk_s=compile_and_warm,
+                updates_per_s=program.steps_per_chunk * cfg.updates_per_step / best,
+                peak_bytes=mem, updates=float(m["updates"]))
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--env", default="cartpole_swingup")
+    p.add_argument("--agent", default="sac")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[4])
+    p.add_argument("--steps", type=int, default=50, help="vectorised steps per timed chunk")
+    p.add_argument("--preset", default="cpu")
+    p.add_argument("--env-only", action="store_true")
+    args, rest = p.parse_known_args()
+    overrides = _split_overrides(rest)
+    for n in args.num_envs:
+        run = resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}), profile=args.preset)
+        env = envs.make(run.env, **run.env_options)
+        row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
+                   updates_per_step=run.train.updates_per_step,
+                   batch_size=agents.get(args.agent).batch_size(run.agent_config))
+        row["env_sps"] = env_rate(env, n, args.steps)
+        if not args.env_only:
+            row.update(train_rate(run, args.steps))
+            row["train_over_env"] = row["train_sps"] / row["env_sps"]
+        print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
