@@ -81,6 +81,8 @@ class Config:
     """EMA rate of the target model."""
     target_update_every: int = 2
     """Update the EMA target every this many gradient updates."""
+    seed_updates: int = 0
+    """Updates run once when warm-up ends (v1 runs one per seed step, e.g. 5000); 0: none."""
     # Architecture.
     latent_dim: int = 50
     """Size of the latent state z."""
@@ -226,6 +228,14 @@ def sequence_length(config: Config) -> int:
 
 def batch_size(config: Config) -> int:
     return config.batch_size
+
+
+def pretrain_steps(config: Config) -> int:
+    return config.seed_updates
+
+
+def pretrain_update(state, batch, key):
+    return update(state, batch, key)
 
 
 def init_carry(state: AgentState, num_envs: int) -> ActorCarry:

@@ -1,0 +1,163 @@
+"""TD-MPC on cheetah_run with 1, 16 and 256 envs, through the regular training function.
+
+Each setting runs `jaxrl_stack.train.train` (gpu preset unless --preset says otherwise) in its
+own process under a wall-clock budget; the run's metrics.csv is flushed every evaluation, so a
+run stopped at its budget still reports what it reached. One JSON line per setting:
+
+    env_steps       environment steps reached (agent steps x action repeat, over all envs)
+    env_steps_per_s steady training rate (median over evaluation intervals after the first,
+                    evaluation time included); first_chunk_s is the first interval (compile included)
+    eval_100k, eval_500k   evaluation return at the first evaluation at or after that many env
+                    steps (null if not reached), with the env steps it was taken at
+    peak_gpu_bytes  jax.devices()[0].memory_stats()["peak_bytes_in_use"] (null where unavailable)
+
+    python experiments/bench_tdmpc.py --num-envs 1 16 256 --updates-per-step 1 4 64 --budget-s 180 150 180
+
+Updates per vectorised step default to a replay ratio of 1 update per agent step for one env
+(the TD-MPC v1 schedule) and 1 per 4 agent steps for 16 and 256 envs. Extra --agent.NAME /
+--train.NAME options go to every setting.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+DEFAULT_UPDATES = {1: 1, 16: 4, 256: 64}
+
+
+def _peak_bytes():
+    import jax
+
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+    except Exception:
+        return None
+    return stats.get("peak_bytes_in_use")
+
+
+def worker(args, rest):
+    """Runs one training setting; prints `{"peak_gpu_bytes": ...}` lines while it runs and at the end."""
+    import jax
+
+    from jaxrl_stack import train
+    from jaxrl_stack.cli import _split_overrides
+    from jaxrl_stack.config import resolve
+
+    overrides = _split_overrides(rest)
+    overrides.update({"train.num_envs": args.num_envs[0], "train.total_steps": args.total_steps,
+                      "train.checkpoint": False})
+    if args.updates_per_step:
+        overrides["train.updates_per_step"] = args.updates_per_step[0]
+    run = resolve(args.env, "tdmpc", args.seed, overrides, profile=args.preset)
+    print(json.dumps(dict(device=jax.devices()[0].device_kind, config=run.to_json())), flush=True)
+
+    def report_memory():
+        while True:
+            print(json.dumps(dict(peak_gpu_bytes=_peak_bytes())), flush=True)
+            time.sleep(5)
+
+    threading.Thread(target=report_memory, daemon=True).start()
+    train.train(run, args.run_dir, progress=False, log=lambda m: print(json.dumps(dict(log=m)), flush=True))
+    print(json.dumps(dict(peak_gpu_bytes=_peak_bytes(), done=True)), flush=True)
+
+
+def _at(rows, steps):
+    for r in rows:
+        if float(r["env_steps"]) >= steps and r.get("eval_return"):
+            return float(r["eval_return"]), int(float(r["env_steps"]))
+    return None, None
+
+
+def summarise(num_envs, updates, run_dir, lines, timed_out, wall):
+    path = Path(run_dir) / "metrics.csv"
+    rows = list(csv.DictReader(open(path))) if path.exists() else []
+    info = {}
+    peak = None
+    for line in lines:
+        try:
+            msg = json.loads(line)
+        except ValueError:
+            continue
+        if "device" in msg:
+            info = msg
+        if msg.get("peak_gpu_bytes") is not None:
+            peak = max(peak or 0, msg["peak_gpu_bytes"])
+    sps = [float(r["sps"]) for r in rows[1:] if r.get("sps")]
+    e100, s100 = _at(rows, 100_000)
+    e500, s500 = _at(rows, 500_000)
+    train_cfg = info.get("config", {}).get("train", {})
+    return dict(
+        env="cheetah_run", agent="tdmpc", device=info.get("device"), num_envs=num_envs,
+        updates_per_step=train_cfg.get("updates_per_step", updates), batch_size=info.get("config", {}).get(
+            "agent_config", {}).get("batch_size"),
+        env_steps=int(float(rows[-1]["env_steps"])) if rows else 0,
+        wall_s=round(wall, 1), timed_out=timed_out,
+        first_chunk_s=float(rows[0]["wall_time"]) if rows else None,
+        env_steps_per_s=round(statistics.median(sps), 1) if sps else None,
+        eval_100k=e100, eval_100k_at=s100, eval_500k=e500, eval_500k_at=s500,
+        last_eval=float(rows[-1]["eval_return"]) if rows and rows[-1].get("eval_return") else None,
+        peak_gpu_bytes=peak, peak_gpu_gib=round(peak / 2 ** 30, 3) if peak else None, run_dir=str(run_dir))
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--env", default="cheetah_run")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 256])
+    p.add_argument("--updates-per-step", type=int, nargs="+", default=None,
+                   help="one per --num-envs value (default: 1 for 1 env, 4 for 16, 64 for 256)")
+    p.add_argument("--budget-s", type=float, nargs="+", default=[180.0],
+                   help="wall-clock seconds per setting (one value, or one per --num-envs value)")
+    p.add_argument("--total-steps", type=int, default=500_000, help="environment steps per setting")
+    p.add_argument("--preset", default="gpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-dir", default=None, help="run folders (default: a temporary folder)")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--run-dir", default=None, help=argparse.SUPPRESS)
+    args, rest = p.parse_known_args()
+    if args.worker:
+        return worker(args, rest)
+
+    out_dir = Path(args.out_dir or tempfile.mkdtemp(prefix="bench_tdmpc_"))
+    budgets = args.budget_s * len(args.num_envs) if len(args.budget_s) == 1 else args.budget_s
+    updates = args.updates_per_step or [DEFAULT_UPDATES.get(n, max(1, n // 4)) for n in args.num_envs]
+    if len(budgets) != len(args.num_envs) or len(updates) != len(args.num_envs):
+        p.error("--budget-s and --updates-per-step take one value or one per --num-envs value")
+    for n, k, budget in zip(args.num_envs, updates, budgets):
+        run_dir = out_dir / f"{args.env}-tdmpc-n{n}-k{k}"
+        cmd = [sys.executable, __file__, "--worker", "--env", args.env, "--num-envs", str(n),
+               "--updates-per-step", str(k), "--total-steps", str(args.total_steps), "--preset", args.preset,
+               "--seed", str(args.seed), "--run-dir", str(run_dir)] + rest
+        start = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        lines = []
+        reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+        reader.start()
+        try:
+            proc.wait(timeout=budget)
+            timed_out = False
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            timed_out = True
+        reader.join(timeout=5)
+        row = summarise(n, k, run_dir, lines, timed_out, time.perf_counter() - start)
+        if proc.returncode not in (0, None) and not timed_out:
+            row["error"] = "".join(lines[-20:])[-2000:]
+        print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
