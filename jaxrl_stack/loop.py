@@ -84,8 +84,10 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
     seq_len = agent.sequence_length(agent_config)
     batch = agent.batch_size(agent_config)
     warmup_iterations = -(-cfg.warmup_steps // per_iteration)
-    steps_per_chunk = max(1, cfg.eval_every // per_iteration)
-    num_chunks = max(1, -(-cfg.total_steps // (steps_per_chunk * per_iteration)))
+    # Chunks of equal length (one compile) that cover total_steps with the least overshoot.
+    total_iterations = -(-cfg.total_steps // per_iteration)
+    num_chunks = max(1, min(total_iterations, round(cfg.total_steps / cfg.eval_every)))
+    steps_per_chunk = -(-total_iterations // num_chunks)
     capacity = capacity_for(cfg, ar)
     has_pretrain = hasattr(agent, "pretrain_steps") and agent.pretrain_steps(agent_config) > 0
     reset = jax.vmap(env.reset)
