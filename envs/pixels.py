@@ -1,0 +1,172 @@
+"""Pixel observations: `obs = {"pixels": uint8 [H, W, C], "state": float32 [D] (optional)}`.
+
+`Pixels` is the outermost wrapper, around the standard stack of
+`envs.core.wrap`, so it renders once per agent step (not per physics sub-step
+of the action repeat) from `state.data` after every reset, step and auto-reset.
+The inner env's own observation is kept in `info["state_obs"]` and restored
+before each inner step, so the inner wrappers see exactly what they produced.
+
+Views:
+  * stack_pixels, view="side_by_side" (default, the SLAC-on-stacking view): the
+    `front_left` and `front_right` cameras, each rendered square at size x size,
+    side by side (size x 2 size) and reduced to size x size by averaging pairs
+    of columns. Rendering each camera directly at half width (one ray per
+    output pixel, same field of view) is *not* the same image: on a test
+    scene 7% of pixels differ by more than 8/255 (edges and floor texture), so
+    the default renders full width and pools; `pool=False` renders at half
+    width instead (half the rays).
+  * stack_pixels, view="channels": both cameras at size x size, stacked on
+    the channel axis (size x size x 6).
+  * locomotion: one camera at size x size, camera 0 of the task's XML as in the
+    DM-Control-from-pixels benchmarks (cartpole: the fixed front camera;
+    cheetah, walker: the "side" camera that tracks the torso's centre of mass).
+"""
+from __future__ import annotations
+
+import inspect
+
+import jax
+import jax.numpy as jnp
+
+from envs import core
+from envs.camera import Renderer
+
+STACK_CAMERAS = ("front_left", "front_right")
+STACK_VIEWS = ("side_by_side", "channels")
+
+
+class Pixels(core.Wrapper):
+    """Replaces the observation with rendered pixels (and optionally the state vector).
+
+    `cameras`: camera names or ids; `layout`: "single", "side_by_side" or
+    "channels"; `pool`: for side_by_side, render each camera square and average
+    column pairs (True) or render each at half width directly (False).
+    """
+
+    def __init__(self, env, cameras, size: int, layout: str = "single", include_state: bool = False,
+                 pool: bool = True, renderer: Renderer | None = None):
+        super().__init__(env)
+        self.renderer = renderer or Renderer(env.unwrapped.mj_model)
+        self.cameras = tuple(self.renderer.camera_id(c) for c in cameras)
+        self.size = size
+        self.layout = layout
+        self.include_state = include_state
+        self.pool = pool
+
+    def render(self, data):
+        """uint8 [size, size, C] from one un-batched mjx.Data."""
+        n = len(self.cameras)
+        if self.layout == "side_by_side" and not self.pool:
+            width = self.size // n
+            frames = [self.renderer.render(data, c, self.size, width, aspect=1.0).rgb for c in self.cameras]
+            return jnp.concatenate(frames, axis=1)
+        frames = [self.renderer.render(data, c, self.size, self.size).rgb for c in self.cameras]
+        if self.layout == "channels":
+            return jnp.concatenate(frames, axis=-1)
+        if self.layout == "side_by_side":
+            wide = jnp.concatenate(frames, axis=1).astype(jnp.float32)  # [size, n * size, 3]
+            wide = wide.reshape(self.size, self.size, n, 3).mean(axis=2)
+            return jnp.round(wide).astype(jnp.uint8)
+        return frames[0]
+
+    def _observe(self, state):
+        obs = {"pixels": self.render(state.data)}
+        if self.include_state:
+            obs["state"] = _flat(state.obs)
+        return state.replace(obs=obs, info=dict(state.info, state_obs=state.obs))
+
+    def reset(self, key):
+        return self._observe(self.env.reset(key))
+
+    def step(self, state, action):
+        info = dict(state.info)
+        inner = state.replace(obs=info.pop("state_obs"), info=info)
+        return self._observe(self.env.step(inner, action))
+
+    @property
+    def observation_size(self):
+        channels = 3 * len(self.cameras) if self.layout == "channels" else 3
+        size = {"pixels": (self.size, self.size, channels)}
+        if self.include_state:
+            inner = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
+            size["state"] = (sum(int(x.size) for x in jax.tree.leaves(inner)),)
+        return size
+
+
+def _flat(obs):
+    return jnp.concatenate([jnp.ravel(x).astype(jnp.float32) for x in jax.tree.leaves(obs)])
+
+
+def _check(size: int, view: str | None = None, views=STACK_VIEWS):
+    if view is not None and view not in views:
+        raise ValueError(f"view={view!r} is not valid; valid views: {', '.join(views)}")
+    if not isinstance(size, int) or size < 8:
+        raise ValueError(f"size={size!r} must be an integer >= 8")
+    if view == "side_by_side" and size % 2:
+        raise ValueError(f"size={size} must be even for view='side_by_side' (each camera fills half the width)")
+
+
+def make_stack_pixels(size: int = 64, view: str = "side_by_side", include_state: bool = False, pool: bool = True,
+                      **stack_options):
+    """The stacking task seen by the two front cameras (see the module docstring)."""
+    _check(size, view)
+    from envs import stack
+
+    env = stack.make(**stack_options)
+    layout = "side_by_side" if view == "side_by_side" else "channels"
+    return Pixels(env, STACK_CAMERAS, size, layout=layout, include_state=include_state, pool=pool)
+
+
+def make_locomotion_pixels(name: str, size: int = 64, camera: int = 0, include_state: bool = False,
+                           action_repeat: int = 0, episode_steps: int = 1000):
+    """A DM-Control task seen by one camera of its XML (camera 0: the benchmark camera)."""
+    _check(size)
+    from envs import locomotion
+
+    env = locomotion.make_task(name, action_repeat=action_repeat, episode_steps=episode_steps)
+    ncam = env.unwrapped.mj_model.ncam
+    if not isinstance(camera, int) or not 0 <= camera < ncam:
+        raise ValueError(f"camera={camera!r} is not valid; valid cameras for {name}: {', '.join(map(str, range(ncam)))}")
+    return Pixels(env, (camera,), size, layout="single", include_state=include_state)
+
+
+class _Factory:
+    """A registry factory whose signature is its own options plus the underlying env's.
+
+    The underlying signature is read lazily, so importing this module never
+    imports the stacking task.
+    """
+
+    def __init__(self, fn, underlying, fixed=()):
+        self._fn, self._underlying, self._fixed = fn, underlying, dict(fixed)
+        self.__name__ = fn.__name__
+        self.__doc__ = fn.__doc__
+
+    @property
+    def __signature__(self):
+        own = [p for p in inspect.signature(self._fn).parameters.values()
+               if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in self._fixed]
+        names = {p.name for p in own}
+        extra = [p.replace(kind=p.KEYWORD_ONLY) for p in inspect.signature(self._underlying()).parameters.values()
+                 if p.name not in names and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        return inspect.Signature(own + extra)
+
+    def __call__(self, **options):
+        return self._fn(**self._fixed, **options)
+
+
+def _stack_make():
+    from envs import stack
+
+    return stack.make
+
+
+def _no_options():
+    return lambda: None
+
+
+FACTORIES = {
+    "stack_pixels": _Factory(make_stack_pixels, _stack_make),
+    **{f"{name}_pixels": _Factory(make_locomotion_pixels, _no_options, fixed={"name": name})
+       for name in ("cartpole_swingup", "cheetah_run", "walker_walk")},
+}

@@ -1,0 +1,186 @@
+"""The ray-cast camera against native MuJoCo's ray caster, and the pixel-observation envs."""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+import envs
+from envs.camera import Renderer
+
+# Every supported geom type, a textured plane, and geoms that must stay invisible
+# (group 3, alpha 0). Contacts are off: MJX lacks some of these pairs and poses are set directly.
+SCENE = """
+<mujoco>
+  <default><geom contype="0" conaffinity="0"/></default>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="64" height="64"/>
+    <material name="grid" texture="grid" texrepeat="2 2" texuniform="true"/>
+    <material name="red" rgba="0.8 0.1 0.1 1"/>
+    <mesh name="tetra" vertex="0 0 0  0.12 0 0  0 0.12 0  0 0 0.12"/>
+    <mesh name="prism" vertex="-.05 -.05 -.04  .05 -.05 -.04  0 .06 -.04  -.05 -.05 .04  .05 -.05 .04  0 .06 .04"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="1 1 0.1" material="grid"/>
+    <camera name="front" pos="0 -1.2 0.6" xyaxes="1 0 0 0 0.45 0.9" fovy="50"/>
+    <camera name="top" pos="0 0 1.6" xyaxes="1 0 0 0 1 0"/>
+    <body><freejoint/><geom type="box" size=".06 .04 .05" material="red"/></body>
+    <body><freejoint/><geom type="sphere" size=".06" rgba="0 .8 0 1"/></body>
+    <body><freejoint/><geom type="capsule" size=".03 .07" rgba="0 0 .8 1"/></body>
+    <body><freejoint/><geom type="ellipsoid" size=".07 .04 .03" rgba=".8 .8 0 1"/></body>
+    <body><freejoint/><geom type="mesh" mesh="tetra" rgba=".8 0 .8 1"/></body>
+    <body><freejoint/><geom type="mesh" mesh="prism" rgba="0 .8 .8 1"/></body>
+    <body><freejoint/><geom type="cylinder" size=".04 .05" rgba=".9 .5 .1 1"/>
+      <geom type="box" size=".1 .1 .1" group="3" rgba="1 1 1 1"/>
+      <geom type="sphere" size=".1" rgba="1 1 1 0"/></body>
+  </worldbody>
+</mujoco>
+"""
+GEOMGROUP = np.array([1, 1, 1, 0, 0, 0], np.uint8)
+
+
+@functools.lru_cache(maxsize=None)
+def _render_fn(renderer: Renderer, camera, height, width):
+    return jax.jit(lambda data: renderer.render(data, camera, height, width))
+
+
+def _agreement(renderer: Renderer, data, camera, height, width):
+    """(fraction of pixels whose geom id matches mj_ray, max depth error where both hit, hit fraction)."""
+    m = renderer.mj_model
+    d = mujoco.MjData(m)
+    d.geom_xpos[:] = np.asarray(data.geom_xpos)
+    d.geom_xmat[:] = np.asarray(data.geom_xmat).reshape(-1, 9)
+    frame = _render_fn(renderer, camera, height, width)(data)
+    origin, dirs = renderer.rays(data, camera, height, width)
+    origin = np.asarray(origin, np.float64)
+    geomid = np.zeros(1, np.int32)
+    ids, dist = [], []
+    for vec in np.asarray(dirs, np.float64).reshape(-1, 3):
+        dist.append(mujoco.mj_ray(m, d, origin, vec, GEOMGROUP, 1, -1, geomid))
+        ids.append(int(geomid[0]))
+    ids, dist = np.array(ids), np.array(dist)
+    seg = np.asarray(frame.segmentation).ravel()
+    depth = np.asarray(frame.depth).ravel()
+    same = seg == ids
+    both = same & (seg >= 0)
+    err = float(np.abs(depth[both] - dist[both]).max()) if both.any() else 0.0
+    return float(same.mean()), err, float((seg >= 0).mean())
+
+
+def _random_data(m, rng, free_joint_box=((-0.35, 0.35), (-0.35, 0.35), (0.0, 0.25)), scale=0.4):
+    """An mjx.Data at a random pose, computed by native MuJoCo (no MJX compile)."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    for j in range(m.njnt):
+        a = m.jnt_qposadr[j]
+        if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            d.qpos[a: a + 3] = [rng.uniform(*lim) for lim in free_joint_box]
+            q = rng.normal(size=4)
+            d.qpos[a + 3: a + 7] = q / np.linalg.norm(q)
+        elif m.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+            d.qpos[a] += rng.normal() * scale
+    mujoco.mj_forward(m, d)
+    return mjx.put_data(m, d)
+
+
+def test_every_geom_type_matches_mj_ray():
+    m = mujoco.MjModel.from_xml_string(SCENE)
+    renderer = Renderer(m)
+    assert {g.type for g in renderer.groups} == {0, 2, 3, 4, 5, 6, 7}  # all seven types, traced separately
+    hidden = {g for g in range(m.ngeom) if m.geom_group[g] == 3 or m.geom_rgba[g, 3] == 0}
+    assert hidden and not hidden & {int(i) for g in renderer.groups for i in g.ids}
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        data = _random_data(m, rng)
+        for camera in ("front", "top"):
+            agree, err, hit = _agreement(renderer, data, camera, 48, 64)
+            assert agree >= 0.99, (camera, agree)
+            assert err < 1e-3, (camera, err)
+            assert hit > 0.5
+
+
+@pytest.mark.parametrize("task", ["CartpoleSwingup", "CheetahRun", "WalkerWalk"])
+def test_locomotion_scene_matches_mj_ray(task):
+    from mujoco_playground import registry
+
+    m = registry.load(task, config_overrides={"impl": "jax"}).mj_model
+    renderer = Renderer(m)
+    rng = np.random.default_rng(1)
+    for _ in range(2):
+        data = _random_data(m, rng)
+        agree, err, hit = _agreement(renderer, data, 0, 48, 64)
+        assert agree >= 0.99 and err < 1e-3, (task, agree, err)
+        assert hit > 0.1
+
+
+class _Shuffle:
+    """A physics-free env over the test scene: actions move the bodies' geoms, 5 steps an episode.
+
+    It exercises the pixel wrapper inside the standard wrappers (action repeat,
+    time limit, auto-reset) without compiling MJX physics.
+    """
+
+    action_size = 3
+
+    def __init__(self):
+        self.mj_model = mujoco.MjModel.from_xml_string(SCENE)
+        self._data = _random_data(self.mj_model, np.random.default_rng(2))
+
+    def reset(self, key):
+        shift = jax.random.uniform(key, (3,), minval=-0.1, maxval=0.1)
+        return self._state(shift, jnp.zeros(()))
+
+    def step(self, state, action):
+        nxt = self._state(state.obs + 0.05 * jnp.clip(action, -1.0, 1.0), jnp.ones(()))
+        return nxt.replace(info=state.info)  # wrappers keep their bookkeeping in info
+
+    def _state(self, shift, reward):
+        dynamic = jnp.asarray(self.mj_model.geom_bodyid > 0)[:, None]
+        data = self._data.replace(geom_xpos=self._data.geom_xpos + jnp.where(dynamic, shift, 0.0))
+        zero = jnp.zeros(())
+        return envs.State(data=data, obs=shift.astype(jnp.float32), reward=reward, done=zero, metrics={}, info={})
+
+
+def test_pixels_wrapper_is_a_scan_carry():
+    from envs import core
+    from envs.pixels import Pixels
+
+    inner = core.wrap(_Shuffle(), episode_length=5, action_repeat=2)
+    no_state = Pixels(inner, ("front",), 16)
+    assert set(jax.eval_shape(no_state.reset, jax.random.PRNGKey(0)).obs) == {"pixels"}
+    env = Pixels(inner, ("front", "top"), 32, layout="side_by_side", include_state=True)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    first = jax.jit(jax.vmap(env.reset))(keys)
+
+    def rollout(state, key):
+        def body(s, k):
+            s = env.step(s, jax.random.uniform(k, (3,), minval=-1.0, maxval=1.0))
+            return s, s
+        return jax.lax.scan(body, state, jax.random.split(key, 8))
+
+    last, states = jax.jit(jax.vmap(rollout))(first, keys)
+    spec = lambda s: jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), s)
+    assert spec(first) == spec(last)  # reset and step give identical pytrees
+    assert first.obs["pixels"].shape == (3, 32, 32, 3) and first.obs["pixels"].dtype == jnp.uint8
+    assert first.obs["state"].shape == (3, 3) and first.obs["state"].dtype == jnp.float32
+    assert env.observation_size["pixels"] == (32, 32, 3)
+    pixels = np.asarray(states.obs["pixels"])  # [B, T, H, W, 3]
+    assert np.any(pixels[:, 1] != pixels[:, 2])  # frames follow the moving geoms
+    # The auto-reset step renders the fresh episode: its frame is the reset frame of a new shift.
+    first_flags = np.asarray(states.info["first"])
+    assert first_flags[:, 5].all() and not first_flags[:, 4].any()
+    fresh = jax.jit(jax.vmap(env.render))(jax.tree.map(lambda x: x[:, 5], states.data))
+    np.testing.assert_array_equal(np.asarray(fresh), pixels[:, 5])
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError, match="size"):
+        envs.make("cheetah_run_pixels", size=3)
+    with pytest.raises(ValueError, match="camera"):
+        envs.make("walker_walk_pixels", camera=7)
+    assert envs.options("cartpole_swingup_pixels")["size"] == 64
