@@ -80,12 +80,16 @@ def main():
     warmup_iterations = -(-run.train.warmup_steps // program.env_steps_per_iteration)
     eval_key = jax.random.PRNGKey(args.seed + 10_000)
     curve, chunk_times, stop = [], [], "total_steps reached"
-    env_steps = 0
+    env_steps, update_s, updating = 0, 0.0, False  # update_s: seconds per update, estimated from pre-training
+    updates_per_chunk = program.steps_per_chunk * run.train.updates_per_step
     for i in range(program.num_chunks):
         elapsed = time.perf_counter() - start
-        if chunk_times and elapsed + 1.2 * max(chunk_times[-2:]) > args.budget_s:
-            stop = f"budget: {elapsed:.0f}s used of {args.budget_s:.0f}s"
-            break
+        if chunk_times:
+            # The next chunk costs like the last ones that ran updates; after warm-up, estimate its updates.
+            estimate = max(chunk_times[-2:]) + (0.0 if updating else updates_per_chunk * update_s)
+            if elapsed + 1.2 * estimate > args.budget_s:
+                stop = f"budget: {elapsed:.0f}s used of {args.budget_s:.0f}s, next chunk estimated {estimate:.0f}s"
+                break
         t = time.perf_counter()
         carry, metrics = chunk(carry)
         jax.block_until_ready(carry)
@@ -97,6 +101,8 @@ def main():
             carry, pre = pretrain(carry)
             jax.block_until_ready(carry)
             pre_s = time.perf_counter() - t
+            # A full update costs about 2.5 model updates (133 vs 56 GFLOP at the paper's sizes).
+            update_s = 2.5 * pre_s / max(run.agent_config.pretrain_steps, 1)
             _emit(dict(base, phase="pretrain", env_steps=env_steps, pretrain_s=round(pre_s, 1),
                        model_steps_per_s=round(run.agent_config.pretrain_steps / pre_s, 1), **_floats(pre)))
         eval_key, k = jax.random.split(eval_key)
@@ -109,10 +115,8 @@ def main():
                    env_sps=round(program.steps_per_chunk * program.env_steps_per_iteration / chunk_s, 1), **ev, **m)
         _emit(row)
         curve.append(row)
-        if m.get("updates", 0) > 0:  # time of chunks that run updates: the estimate for the next one
-            chunk_times.append(chunk_s + eval_s)
-        else:
-            chunk_times = [chunk_s + eval_s]
+        updating = m.get("updates", 0) > 0
+        chunk_times = chunk_times + [chunk_s + eval_s] if updating else [chunk_s + eval_s]
 
     at = {}
     for milestone in args.milestones:
