@@ -35,6 +35,11 @@ from jaxrl_stack.config import resolve
 from jaxrl_stack.train import build
 
 
+# Published SLAC (decoder variance 0.1, action repeat 4), mean eval return of 10 seeds at these environment
+# steps, from the SLAC repository's data/slac/dm_control_cheetah_run_slac.csv.
+REFERENCE = {"cheetah_run_pixels": {100_000: 413.5, 500_000: 707.0}}
+
+
 def _floats(metrics) -> dict:
     return {k: round(float(np.asarray(v)), 5) for k, v in jax.device_get(metrics).items()}
 
@@ -126,6 +131,7 @@ def main():
     training = [r for r in curve if r.get("updates", 0) > 0]
     summary = dict(base, phase="summary", env_steps=env_steps, stop=stop,
                    wall_s=round(time.perf_counter() - start, 1), eval_return_at=at,
+                   published_at={str(k): v for k, v in REFERENCE.get(args.env, {}).items()},
                    final_eval_return=curve[-1]["eval_return"] if curve else None,
                    train_env_sps=round(float(np.median([r["env_sps"] for r in training])), 1) if training else None,
                    curve=[[r["env_steps"], r["eval_return"]] for r in curve])
