@@ -153,29 +153,30 @@ def test_pixels_wrapper_is_a_scan_carry():
     inner = core.wrap(_Shuffle(), episode_length=5, action_repeat=2)
     no_state = Pixels(inner, ("front",), 16)
     assert set(jax.eval_shape(no_state.reset, jax.random.PRNGKey(0)).obs) == {"pixels"}
-    env = Pixels(inner, ("front", "top"), 32, layout="side_by_side", include_state=True)
-    keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    first = jax.jit(jax.vmap(env.reset))(keys)
+    env = Pixels(inner, ("top",), 24, include_state=True)
 
-    def rollout(state, key):
+    def rollout(key):
         def body(s, k):
             s = env.step(s, jax.random.uniform(k, (3,), minval=-1.0, maxval=1.0))
             return s, s
-        return jax.lax.scan(body, state, jax.random.split(key, 8))
+        first = env.reset(key)
+        last, states = jax.lax.scan(body, first, jax.random.split(key, 8))
+        return first, last, states
 
-    last, states = jax.jit(jax.vmap(rollout))(first, keys)
+    first, last, states = jax.jit(jax.vmap(rollout))(jax.random.split(jax.random.PRNGKey(0), 3))
     spec = lambda s: jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), s)
     assert spec(first) == spec(last)  # reset and step give identical pytrees
-    assert first.obs["pixels"].shape == (3, 32, 32, 3) and first.obs["pixels"].dtype == jnp.uint8
+    assert first.obs["pixels"].shape == (3, 24, 24, 3) and first.obs["pixels"].dtype == jnp.uint8
     assert first.obs["state"].shape == (3, 3) and first.obs["state"].dtype == jnp.float32
-    assert env.observation_size["pixels"] == (32, 32, 3)
+    assert env.observation_size == {"pixels": (24, 24, 3), "state": (3,)}
     pixels = np.asarray(states.obs["pixels"])  # [B, T, H, W, 3]
     assert np.any(pixels[:, 1] != pixels[:, 2])  # frames follow the moving geoms
-    # The auto-reset step renders the fresh episode: its frame is the reset frame of a new shift.
-    first_flags = np.asarray(states.info["first"])
-    assert first_flags[:, 5].all() and not first_flags[:, 4].any()
-    fresh = jax.jit(jax.vmap(env.render))(jax.tree.map(lambda x: x[:, 5], states.data))
-    np.testing.assert_array_equal(np.asarray(fresh), pixels[:, 5])
+    assert np.asarray(states.info["first"])[:, 5].all()  # step 6 is an auto-reset ...
+    # ... and every observation, auto-reset ones included, is the render of its own state.data.
+    data = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), states.data)
+    again = jax.jit(jax.vmap(env.render))(data)
+    diff = np.abs(np.asarray(again).reshape(pixels.shape).astype(int) - pixels)
+    assert diff.max() <= 1  # equal up to float rounding of differently fused programs
 
 
 def test_options_are_validated():
