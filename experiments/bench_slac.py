@@ -123,11 +123,11 @@ def main():
         updating = m.get("updates", 0) > 0
         chunk_times = chunk_times + [chunk_s + eval_s] if updating else [chunk_s + eval_s]
 
-    at = {}
+    at = {}  # milestone -> [env steps of the nearest evaluation, its return]
     for milestone in args.milestones:
-        reached = [r for r in curve if r["env_steps"] <= milestone]
-        if curve and curve[-1]["env_steps"] >= milestone and reached:
-            at[str(milestone)] = reached[-1]["eval_return"]
+        if curve and curve[-1]["env_steps"] >= 0.98 * milestone:
+            near = min(curve, key=lambda r: abs(r["env_steps"] - milestone))
+            at[str(milestone)] = [near["env_steps"], near["eval_return"]]
     training = [r for r in curve if r.get("updates", 0) > 0]
     summary = dict(base, phase="summary", env_steps=env_steps, stop=stop,
                    wall_s=round(time.perf_counter() - start, 1), eval_return_at=at,
