@@ -21,6 +21,7 @@ import dataclasses
 import json
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -72,9 +73,15 @@ def main():
 
     t = time.perf_counter()
     carry = jax.block_until_ready(jax.jit(program.init)(jax.random.PRNGKey(args.seed)))
-    chunk = jax.jit(program.chunk, donate_argnums=0).lower(carry).compile()
-    evaluate = jax.jit(program.evaluate).lower(carry.agent, jax.random.PRNGKey(0)).compile()
-    pretrain = jax.jit(program.pretrain, donate_argnums=0).lower(carry).compile() if program.pretrain else None
+    lowered = [jax.jit(program.chunk, donate_argnums=0).lower(carry),
+               jax.jit(program.evaluate).lower(carry.agent, jax.random.PRNGKey(0))]
+    if program.pretrain:
+        lowered.append(jax.jit(program.pretrain, donate_argnums=0).lower(carry))
+    # XLA compiles outside the GIL: the three programs compile side by side.
+    with ThreadPoolExecutor(len(lowered)) as pool:
+        compiled = list(pool.map(lambda lo: lo.compile(), lowered))
+    chunk, evaluate = compiled[:2]
+    pretrain = compiled[2] if program.pretrain else None
     _emit(dict(base, phase="setup", compile_s=round(time.perf_counter() - t, 1),
                replay_bytes=rb.nbytes(carry.replay), replay_rows=rb.capacity(carry.replay) * run.train.num_envs,
                num_envs=run.train.num_envs, updates_per_step=run.train.updates_per_step,
