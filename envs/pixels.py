@@ -27,6 +27,7 @@ import inspect
 
 import jax
 import jax.numpy as jnp
+from mujoco import mjx
 
 from envs import core
 from envs.camera import Renderer
@@ -47,6 +48,9 @@ class Pixels(core.Wrapper):
                  pool: bool = True, renderer: Renderer | None = None):
         super().__init__(env)
         self.renderer = renderer or Renderer(env.unwrapped.mj_model)
+        # Camera poses are recomputed before rendering: an env's reset may run only
+        # mjx.kinematics, which leaves data.cam_xpos / cam_xmat at zero.
+        self._mjx_model = getattr(env.unwrapped, "mjx_model", None)
         self.cameras = tuple(self.renderer.camera_id(c) for c in cameras)
         self.size = size
         self.layout = layout
@@ -55,6 +59,8 @@ class Pixels(core.Wrapper):
 
     def render(self, data):
         """uint8 [size, size, C] from one un-batched mjx.Data."""
+        if self._mjx_model is not None:
+            data = mjx.camlight(self._mjx_model, data)
         n = len(self.cameras)
         if self.layout == "side_by_side" and not self.pool:
             width = self.size // n

@@ -72,6 +72,12 @@ def _agreement(renderer: Renderer, data, camera, height, width):
     return float(same.mean()), err, float((seg >= 0).mean())
 
 
+def _leaf_specs(tree):
+    """(path, shape, dtype, weak_type) of every leaf: equal for a valid lax.scan carry."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [(jax.tree_util.keystr(k), x.shape, x.dtype, getattr(x, "weak_type", False)) for k, x in leaves]
+
+
 def _random_data(m, rng, free_joint_box=((-0.35, 0.35), (-0.35, 0.35), (0.0, 0.25)), scale=0.4):
     """An mjx.Data at a random pose, computed by native MuJoCo (no MJX compile)."""
     d = mujoco.MjData(m)
@@ -116,6 +122,38 @@ def test_locomotion_scene_matches_mj_ray(task):
         agree, err, hit = _agreement(renderer, data, 0, 48, 64)
         assert agree >= 0.99 and err < 1e-3, (task, agree, err)
         assert hit > 0.1
+
+
+def test_stack_scene_matches_mj_ray():
+    env = envs.make("stack_pixels")
+    stack = env.unwrapped
+    renderer = env.renderer
+    assert {renderer.mj_model.camera(c).name for c in env.cameras} == {"front_left", "front_right"}
+    # The task's own random initial states, and random poses of gripper and objects
+    # (tumbled, lifted, overlapping) to cover more silhouettes.
+    reset = jax.jit(lambda k: mjx.camlight(stack.mjx_model, stack.reset(k).data))
+    states = [reset(jax.random.PRNGKey(i)) for i in range(2)]
+    rng = np.random.default_rng(4)
+    states += [_random_data(renderer.mj_model, rng, ((-0.12, 0.12), (-0.12, 0.12), (0.02, 0.15)), scale=0.05)
+               for _ in range(2)]
+    for data in states:
+        for camera in env.cameras:
+            agree, err, hit = _agreement(renderer, data, camera, 64, 64)
+            assert agree >= 0.99 and err < 1e-3, (camera, agree, err)
+            assert hit > 0.5
+
+
+@pytest.mark.parametrize("view,channels", [("side_by_side", 3), ("channels", 6)])
+def test_stack_pixels_obs_after_reset_and_step(view, channels):
+    env = envs.make("stack_pixels", view=view, include_state=True)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    first = jax.eval_shape(jax.vmap(env.reset), keys)
+    nxt = jax.eval_shape(jax.vmap(env.step), first, jax.ShapeDtypeStruct((2, env.action_size), jnp.float32))
+    assert jax.tree.structure(first.obs) == jax.tree.structure(nxt.obs)
+    assert _leaf_specs(first) == _leaf_specs(nxt)
+    assert first.obs["pixels"].shape == (2, 64, 64, channels) and first.obs["pixels"].dtype == jnp.uint8
+    assert first.obs["state"].dtype == jnp.float32
+    assert envs.spec(env).has_pixels
 
 
 class _Shuffle:
@@ -164,8 +202,7 @@ def test_pixels_wrapper_is_a_scan_carry():
         return first, last, states
 
     first, last, states = jax.jit(jax.vmap(rollout))(jax.random.split(jax.random.PRNGKey(0), 3))
-    spec = lambda s: jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), s)
-    assert spec(first) == spec(last)  # reset and step give identical pytrees
+    assert _leaf_specs(first) == _leaf_specs(last)  # reset and step give identical pytrees
     assert first.obs["pixels"].shape == (3, 24, 24, 3) and first.obs["pixels"].dtype == jnp.uint8
     assert first.obs["state"].shape == (3, 3) and first.obs["state"].dtype == jnp.float32
     assert env.observation_size == {"pixels": (24, 24, 3), "state": (3,)}
@@ -180,6 +217,10 @@ def test_pixels_wrapper_is_a_scan_carry():
 
 
 def test_options_are_validated():
+    with pytest.raises(ValueError, match="view='stereo'"):
+        envs.make("stack_pixels", view="stereo")
+    with pytest.raises(ValueError, match="even"):
+        envs.make("stack_pixels", size=33)
     with pytest.raises(ValueError, match="size"):
         envs.make("cheetah_run_pixels", size=3)
     with pytest.raises(ValueError, match="camera"):
