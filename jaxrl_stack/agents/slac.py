@@ -24,6 +24,11 @@ batch and one actor-critic step on all `batch_size` of them.
 Replay layout (jaxrl_stack.replay): row t holds obs[t], the action taken there,
 and the reward received on arriving at obs[t], so the transition
 (x_t, a_t) -> x_{t+1} earns reward[t + 1]. Images are uint8 and scaled to [0, 1].
+The paper's 100k-step buffer of 64x64x3 frames takes 100_000 * 12_288 B = 1.23 GB.
+
+Right after a reset the actor's window holds copies of the first frame and zero
+actions (as in the paper's policy); replay sequences never cross an episode
+start, so those padded windows are seen only when acting, never in training.
 """
 from __future__ import annotations
 
