@@ -80,7 +80,7 @@ def _at(rows, steps):
     return None, None
 
 
-def summarise(num_envs, updates, run_dir, lines, timed_out, wall):
+def summarise(env, num_envs, updates, run_dir, lines, timed_out, wall):
     path = Path(run_dir) / "metrics.csv"
     rows = list(csv.DictReader(open(path))) if path.exists() else []
     info = {}
@@ -99,7 +99,7 @@ def summarise(num_envs, updates, run_dir, lines, timed_out, wall):
     e500, s500 = _at(rows, 500_000)
     train_cfg = info.get("config", {}).get("train", {})
     return dict(
-        env="cheetah_run", agent="tdmpc", device=info.get("device"), num_envs=num_envs,
+        env=env, agent="tdmpc", device=info.get("device"), num_envs=num_envs,
         updates_per_step=train_cfg.get("updates_per_step", updates), batch_size=info.get("config", {}).get(
             "agent_config", {}).get("batch_size"),
         env_steps=int(float(rows[-1]["env_steps"])) if rows else 0,
@@ -153,7 +153,7 @@ def main():
             proc.wait()
             timed_out = True
         reader.join(timeout=5)
-        row = summarise(n, k, run_dir, lines, timed_out, time.perf_counter() - start)
+        row = summarise(args.env, n, k, run_dir, lines, timed_out, time.perf_counter() - start)
         if proc.returncode not in (0, None) and not timed_out:
             row["error"] = "".join(lines[-20:])[-2000:]
         print(json.dumps(row), flush=True)

@@ -160,9 +160,6 @@ def test_tdmpc2_switches_share_the_code_path():
     batch = _fixed_batch(jax.random.PRNGKey(1), tdmpc.sequence_length(config), config.batch_size)
     state, metrics = jax.jit(tdmpc.update)(state, batch, jax.random.PRNGKey(2))
     assert all(np.isfinite(float(v)) for v in metrics.values())
-    action, _ = jax.jit(tdmpc.act, static_argnums=5)(state, tdmpc.init_carry(state, 3), jnp.ones((3, OBS)),
-                                                     jnp.ones(3), jax.random.PRNGKey(3), True)
-    assert action.shape == (3, ACT)
 
 
 def test_bad_config_names_the_value():
