@@ -117,23 +117,3 @@ def ensemble(module_cls, num: int):
     """
     return nn.vmap(module_cls, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None, out_axes=0,
                    axis_size=num)
-
-
-class SimNorm(nn.Module):
-    """Simplicial normalisation (TD-MPC2): a softmax over each consecutive group of `group_size` features."""
-
-    group_size: int = 8
-
-    @nn.compact
-    def __call__(self, x):
-        groups = x.reshape(x.shape[:-1] + (x.shape[-1] // self.group_size, self.group_size))
-        return nn.softmax(groups, axis=-1).reshape(x.shape)
-
-
-def ensemble(module_cls, num: int):
-    """A module class holding `num` independent copies of `module_cls` (params on a leading axis).
-
-    All copies see the same input; outputs are stacked on a new leading axis: `[num, ...]`.
-    """
-    return nn.vmap(module_cls, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None, out_axes=0,
-                   axis_size=num)
