@@ -160,6 +160,11 @@ def _hit_mesh(s, p, d, planes):
 # ----------------------------------------------------------------------------
 
 
+def _rmatvec(mat, v):
+    """mat.T @ v over leading axes, element-wise (for the few per-geom vectors)."""
+    return jnp.sum(mat * v[..., :, None], axis=-2)
+
+
 def _normalize(v):
     return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), _EPS)
 
@@ -196,7 +201,7 @@ def _normal_box(s, x, _):
 
 def _normal_mesh(s, x, planes):
     # The face the ray entered through is the one the hit point lies on: the largest n.x - c.
-    excess = jnp.einsum("rfk,rk->rf", planes[..., :3], x) - planes[..., 3]
+    excess = jnp.sum(planes[..., :3] * x[:, None, :], axis=-1) - planes[..., 3]
     face = jnp.argmax(excess, axis=-1)
     return jnp.take_along_axis(planes[..., :3], face[:, None, None], axis=1)[:, 0]
 
@@ -368,7 +373,7 @@ class Renderer:
         xmat = data.geom_xmat.astype(jnp.float32)
         for grp in self.groups:
             pos, mat = xpos[grp.ids], xmat[grp.ids]  # [G, 3], [G, 3, 3]
-            lo = jnp.einsum("gji,gj->gi", mat, origin[None] - pos)  # origin in geom frames
+            lo = _rmatvec(mat, origin[None] - pos)  # the origin in each geom's frame
             p = tuple(lo[:, i, None] for i in range(3))  # [G, 1]
             d = tuple(sum(mat[:, j, i, None] * dirs[None, :, j] for j in range(3)) for i in range(3))  # [G, R]
             s = tuple(jnp.asarray(grp.size[:, i, None]) for i in range(3))

@@ -1,0 +1,88 @@
+"""Videos of episodes, rendered by the same ray-cast camera as the pixel observations.
+
+    frames = render_frames(env, states, cameras=("front_left", "front_right"))
+    path = write_video("episode.mp4", env, states, fps=20)
+
+`states` is an episode as a list of `State`s or `mjx.Data`s, or one stacked
+pytree of either with a leading time axis (what a `lax.scan` returns). MP4 is
+written when an ffmpeg encoder is available to imageio (the `imageio-ffmpeg`
+package or `ffmpeg` on PATH); otherwise a GIF is written next to the requested
+path (same name, suffix .gif). The path actually written is returned.
+"""
+from __future__ import annotations
+
+import pathlib
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from envs.camera import Renderer
+
+_CHUNK = 32  # frames rendered per compiled call (the last chunk is padded: one compile)
+
+
+def _stacked_data(states):
+    if isinstance(states, (list, tuple)):
+        states = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+    return getattr(states, "data", states)  # a State's physics, or already mjx.Data
+
+
+def render_frames(env, states, cameras=None, height: int = 240, width: int | None = None,
+                  renderer: Renderer | None = None) -> np.ndarray:
+    """uint8 [T, height, width, 3]; several cameras are placed side by side.
+
+    `env` is any registered env (or its unwrapped model owner: anything with
+    `unwrapped.mj_model`); `cameras` defaults to the pixel env's cameras, else
+    camera 0; `width` defaults to height * 4 / 3 per camera.
+    """
+    base = getattr(env, "unwrapped", env)
+    renderer = renderer or getattr(env, "renderer", None) or Renderer(base.mj_model)
+    if cameras is None:
+        cameras = getattr(env, "cameras", (0,))
+    if isinstance(cameras, (str, int)):
+        cameras = (cameras,)
+    cameras = tuple(renderer.camera_id(c) for c in cameras)
+    width = width or (height * 4 // 3)
+    mjx_model = getattr(base, "mjx_model", None)
+
+    def one(data):
+        if mjx_model is not None:  # resets may leave the camera poses uncomputed
+            data = mjx.camlight(mjx_model, data)
+        return jnp.concatenate([renderer.render(data, c, height, width).rgb for c in cameras], axis=1)
+
+    render = jax.jit(jax.vmap(one))
+    data = _stacked_data(states)
+    num = jax.tree.leaves(data)[0].shape[0]
+    out = []
+    for start in range(0, num, _CHUNK):
+        idx = np.minimum(np.arange(start, start + _CHUNK), num - 1)
+        out.append(np.asarray(render(jax.tree.map(lambda x: x[idx], data)))[: num - start])
+    return np.concatenate(out)
+
+
+def has_mp4_encoder() -> bool:
+    try:
+        import imageio_ffmpeg  # noqa: F401
+
+        return True
+    except ImportError:
+        return shutil.which("ffmpeg") is not None
+
+
+def write_video(path, env, states, fps: float = 20.0, cameras=None, height: int = 240,
+                width: int | None = None) -> pathlib.Path:
+    """Renders `states` (see render_frames) and writes MP4, or GIF without an encoder; returns the path."""
+    import imageio
+
+    frames = render_frames(env, states, cameras=cameras, height=height, width=width)
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".mp4" and has_mp4_encoder():
+        imageio.mimwrite(path, list(frames), fps=fps, macro_block_size=1)
+        return path
+    path = path.with_suffix(".gif")
+    imageio.mimwrite(path, list(frames), duration=1000.0 / fps, loop=0)
+    return path

@@ -1,0 +1,97 @@
+"""Throughput of the stack_pixels observation against the physics step alone.
+
+    python experiments/bench_camera.py --num-envs 16 64
+    python experiments/bench_camera.py --num-envs 256 1024 4096   # GPU
+
+Prints one JSON line per measurement, then one summary line per env count:
+  physics      vmapped `stack` env step (5 MJX substeps per 0.05 s control step)
+  pixels_env   vmapped `stack_pixels` env step: physics + the 64x64x3 observation
+  render       the observation alone (two cameras, each 64x64, pooled to 64x64x3)
+  render_half  the observation rendered directly at half width (pool=False)
+Rates are env-frames/s: envs x steps / wall time, each a `lax.scan` of
+`--steps` steps compiled once and timed over `--repeats` calls (best call).
+`render_over_physics` is the render's time per frame over the physics step's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+
+import envs
+
+
+def _timed(fn, *args, repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best, compile_s
+
+
+def _step_scan(env, steps):
+    def run(state, key):
+        def body(s, k):
+            action = jax.random.uniform(k, s.reward.shape + (env.action_size,), minval=-1.0, maxval=1.0)
+            return jax.vmap(env.step)(s, action), None
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+    return jax.jit(run)
+
+
+def _render_scan(pixels_env, steps):
+    def run(data):
+        def body(total, i):
+            # Nudge the geoms each iteration so the loop body cannot be hoisted.
+            moved = data.replace(geom_xpos=data.geom_xpos + 1e-6 * i.astype(jnp.float32))
+            frames = jax.vmap(pixels_env.render)(moved)
+            return total + frames[:, 0, 0, 0].astype(jnp.int32), None
+        return jax.lax.scan(body, jnp.zeros(data.qpos.shape[0], jnp.int32), jnp.arange(steps))[0]
+    return jax.jit(run)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[16])
+    parser.add_argument("--steps", type=int, default=20, help="steps per timed call (one lax.scan)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--size", type=int, default=64)
+    args = parser.parse_args(argv)
+
+    device = jax.devices()[0]
+    physics_env = envs.make("stack")
+    pixels_env = envs.make("stack_pixels", size=args.size)
+    half_env = envs.make("stack_pixels", size=args.size, pool=False)
+    for num_envs in args.num_envs:
+        keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
+        rows = {}
+        for name, env in (("physics", physics_env), ("pixels_env", pixels_env)):
+            state = jax.jit(jax.vmap(env.reset))(keys)
+            seconds, compile_s = _timed(_step_scan(env, args.steps), state, jax.random.PRNGKey(1), repeats=args.repeats)
+            rows[name] = (seconds, compile_s)
+        data = jax.jit(jax.vmap(physics_env.reset))(keys).data
+        for name, env in (("render", pixels_env), ("render_half", half_env)):
+            rows[name] = _timed(_render_scan(env, args.steps), data, repeats=args.repeats)
+        fps = {}
+        for name, (seconds, compile_s) in rows.items():
+            fps[name] = num_envs * args.steps / seconds
+            print(json.dumps({"bench": "camera", "what": name, "num_envs": num_envs, "steps": args.steps,
+                              "env_frames_per_s": round(fps[name], 1), "seconds": round(seconds, 4),
+                              "compile_s": round(compile_s, 1), "device": device.device_kind}), flush=True)
+        print(json.dumps({
+            "bench": "camera_summary", "num_envs": num_envs, "device": device.device_kind,
+            "physics_fps": round(fps["physics"], 1), "pixels_env_fps": round(fps["pixels_env"], 1),
+            "render_fps": round(fps["render"], 1), "render_half_fps": round(fps["render_half"], 1),
+            "render_over_physics": round(fps["physics"] / fps["render"], 3),
+            "pixels_env_over_physics": round(fps["physics"] / fps["pixels_env"], 3),
+        }), flush=True)
+
+
+if __name__ == "__main__":
+    main()
