@@ -167,3 +167,7 @@ def test_bad_config_names_the_value():
         tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(latent_dim=50, simnorm_dim=8))
     with pytest.raises(ValueError, match="num_elites"):
         tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(num_samples=8, num_elites=64))
+    pixels = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((64, 64, 3), jnp.uint8)}, action_size=ACT, episode_length=10,
+                     action_repeat=1)
+    with pytest.raises(ValueError, match="state observations"):
+        tdmpc.init(jax.random.PRNGKey(0), pixels, SMALL)

@@ -193,13 +193,14 @@ def _optimizer(config: Config):
 
 
 def _flat_obs(obs):
-    return obs.astype(jnp.float32)
+    """Flat float32 state observations; a dict observation contributes its "state" entry."""
+    return (obs["state"] if isinstance(obs, dict) else obs).astype(jnp.float32)
 
 
 def init(key, spec, config: Config) -> AgentState:
-    if isinstance(spec.obs, dict):
-        raise ValueError(f"tdmpc works on flat state observations; got a dict observation with keys "
-                         f"{sorted(spec.obs)} (use a state env, e.g. 'cartpole_swingup')")
+    if isinstance(spec.obs, dict) and ("pixels" in spec.obs or "state" not in spec.obs):
+        raise ValueError(f"tdmpc works on state observations; got a dict observation with keys {sorted(spec.obs)} "
+                         f"(use a state env, e.g. 'stack', not 'stack_pixels')")
     if config.simnorm_dim and config.latent_dim % config.simnorm_dim:
         raise ValueError(f"agent.latent_dim={config.latent_dim} must be a multiple of agent.simnorm_dim="
                          f"{config.simnorm_dim} (e.g. latent_dim 512 with simnorm_dim 8)")
@@ -212,7 +213,8 @@ def init(key, spec, config: Config) -> AgentState:
         raise ValueError(f"agent.horizon={config.horizon} and agent.iterations={config.iterations} must be >= 1")
     world, policy = _nets(config, spec.action_size)
     k_world, k_policy = jax.random.split(key)
-    obs = jnp.zeros((1,) + tuple(spec.obs.shape), jnp.float32)
+    obs_shape = spec.obs["state"].shape if isinstance(spec.obs, dict) else spec.obs.shape
+    obs = jnp.zeros((1,) + tuple(obs_shape), jnp.float32)
     action = jnp.zeros((1, spec.action_size), jnp.float32)
     world_params = world.init(k_world, obs, action)
     policy_params = policy.init(k_policy, jnp.zeros((1, config.latent_dim)))
