@@ -1,9 +1,92 @@
-"""Stacking task (placeholder docstring)."""
+"""RGB stacking in MJX: put the red object on the blue one; green is a distractor.
+
+In the spirit of DeepMind's RGB-Stacking (Lee et al. 2021), rebuilt for MJX so
+that thousands of copies step in parallel. Registered as `stack`; options
+(`--env.NAME`) are the keyword arguments of `make`.
+
+Robot: a gantry (slide x, y, z; hinge about z) carrying a two-finger parallel
+gripper, instead of a full arm. Action, 5-D in [-1, 1]:
+  0:3  TCP Cartesian velocity, at most 0.07 m/s per axis
+  3    wrist rotation rate about z, at most 1 rad/s
+  4    gripper: +1 closed, -1 fully open (85 mm), linear in between
+Velocities are integrated into position-actuator targets, kept within 2 cm of
+the TCP (no wind-up when blocked) and clipped to the 0.25 x 0.25 x 0.2 m
+workspace above the table.
+
+Observation: flat float32 [60], layout in envs.stack.layout.
+
+Reward (per step, in [0, 1]), the staged reward of RGB-Stacking: stage k
+contributes (k + r_k) / 5 for the highest stage whose r_k > 0.01:
+  0 reach and grasp red   r0 = (near(|red - TCP|) + both pads touch red) / 2
+  1 lift red              r1 = grasped * min(height of red's bottom / 5 cm, 1)
+  2 hover red above blue  r2 = grasped * red above blue's top * near(xy) * near(2 cm above)
+  3 red stacked on blue   r3 = on blue (success without the gripper condition) * near(xy)
+  4 stacked and retreated r4 = success * min((|TCP - red| - 2 cm) / 8 cm, 1)
+`sparse=True` gives reward = success instead. metrics["success"]: red within
+5 cm of blue in xy, at least 2 cm higher, touching blue, touching neither the
+table nor the finger pads. Episodes never terminate; they are truncated after
+`episode_steps` control steps.
+
+Triplets (red / green / blue; sizes are full sizes):
+  1  red 5 cm cube; green 5 cm cube; blue 8x8x4 cm slab. Easiest.
+  2  red hexagonal prism (4.9 cm across flats, 4.5 cm tall); green triangular
+     prism; blue wide octagonal prism (8.5 cm across, 3.5 cm tall).
+  3  red trapezoid prism (6 cm base, 3.5 cm top, 4.5 cm tall, grasped across
+     its 4.5 cm length); green pentagonal prism; blue 7x7x3 cm box.
+  4  red sheared parallelogram prism (top offset 1.5 cm from its base); green
+     4x7x3 cm flat box; blue pentagonal prism (7 cm across).
+  5  red 3x3x8 cm pillar (tips over easily); green octagonal prism; blue
+     trapezoid prism with a narrow 4.5x6 cm top.
+Shapes are boxes where that is exact, otherwise convex meshes with 2n <= 16
+vertices (n-gon prisms). At reset every object stands upright on its base face
+at a random yaw, each in its own quadrant of the workspace (jittered as far as
+its footprint allows); the gripper starts at a random position 12-20 cm high
+with a random yaw, fingers open.
+
+Physics: timestep 10 ms, 5 substeps per 50 ms control step (20 Hz),
+implicitfast integrator, Newton solver with 4 iterations and 6 line-search
+iterations, pyramidal friction cones. Why:
+  * 10 ms is the largest step at which the default contact time constant of
+    20 ms (MuJoCo clamps it to >= 2 timesteps) still holds a 5 cm cube without
+    visible sinking; longer steps make contacts soft enough that grasped
+    objects creep out of the fingers.
+  * implicitfast treats joint damping and actuator velocity terms implicitly,
+    so the stiff, well-damped gantry servos (kp 1000 N/m, 45 N s/m) and the
+    heavily damped fingers (60 N s/m: they close at ~0.1 m/s and cannot tunnel
+    through an object within a substep) are stable at 10 ms.
+  * The gantry is gravity-compensated: no sag, so a velocity command moves the
+    TCP by exactly that amount.
+  * Grasp creep: soft friction lets a pinched object slide at roughly
+    (1 - d) g / (d b) (d the impedance, b = 2 / (d tau)); pad contacts use
+    solimp d = 0.99-0.995 (default 0.9-0.95), which brings creep from
+    ~2 mm/s down to below what the episode can notice.
+  * Elliptic cones with impratio > 1 diverged with so few solver iterations;
+    pyramidal cones with 4 Newton iterations are stable and cheap.
+  * Reset places objects exactly at rest, so no settling simulation is needed
+    (auto-reset runs reset inside every vmapped step, as lax.cond becomes a
+    select).
+Contacts are 12 explicit pairs: pads x objects, objects x objects, objects x
+table; everything else is visual. Pads touch mesh-shaped objects through an
+invisible box inscribed between their parallel faces (see envs.stack.shapes).
+Cameras `front_left` and `front_right` look at the workspace from the front
+(-y side); geoms are planes, boxes, capsules and convex meshes only, and the
+scene has materials, as the ray-cast camera needs.
+"""
 from __future__ import annotations
 
 from envs import core
 
+TRIPLET_CHOICES = (1, 2, 3, 4, 5)
+
 
 def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False):
+    """The wrapped stacking env (20 Hz control, no action repeat)."""
+    if triplet not in TRIPLET_CHOICES or isinstance(triplet, bool):
+        raise ValueError(f"env.triplet={triplet!r} is not valid; valid choices: {', '.join(map(str, TRIPLET_CHOICES))}")
+    if isinstance(episode_steps, bool) or not isinstance(episode_steps, int) or episode_steps < 1:
+        raise ValueError(f"env.episode_steps={episode_steps!r} is not valid; valid choices: an integer >= 1")
+    if not isinstance(sparse, bool):
+        raise ValueError(f"env.sparse={sparse!r} is not valid; valid choices: True, False")
     from envs.stack.task import StackEnv
+
     return core.wrap(StackEnv(triplet=triplet, sparse=sparse), episode_length=episode_steps, action_repeat=1)

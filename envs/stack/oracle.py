@@ -89,7 +89,7 @@ def policy(obs):
     aligned = (rel_xy < jnp.where(low, 0.02, 0.008)) & (jnp.abs(yaw_err) < jnp.where(low, 0.2, 0.06))
     safe_z = top_of_all + 0.045
     grasp_z = jnp.maximum(red_pos[2], WORKSPACE_LO[2])
-    at_grasp = aligned & (jnp.abs(tcp[2] - grasp_z) < 0.006)
+    at_grasp = aligned & (jnp.abs(tcp[2] - grasp_z) < 0.006) & (jnp.abs(yaw_err) < 0.03)
     near_xy = rel_xy < 0.03
     rise_first = ~near_xy & (tcp[2] < safe_z - 0.01)
     z_goal = jnp.where(aligned, grasp_z, jnp.where(near_xy, jnp.maximum(tcp[2], safe_z - 0.02), safe_z))

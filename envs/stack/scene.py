@@ -54,16 +54,27 @@ def _look_at(pos, target):
     return _vec(np.concatenate([right, up]))
 
 
+def grip_geom_name(colour: str, shape: Shape) -> str:
+    """The geom the finger pads touch on this object."""
+    return f"{colour}_grip" if shape.kind == "mesh" and shape.grip_half_y > 0 else colour
+
+
 def _object_geom(colour: str, shape: Shape) -> str:
     common = f'name="{colour}" rgba="{COLOURS[colour]}" density="{OBJECT_DENSITY}" contype="0" conaffinity="0"'
     if shape.kind == "box":
         return f'<geom {common} type="box" size="{_vec(shape.half_extents)}"/>'
-    return f'<geom {common} type="mesh" mesh="{colour}_mesh"/>'
+    geom = f'<geom {common} type="mesh" mesh="{colour}_mesh"/>'
+    if grip_geom_name(colour, shape) != colour:
+        hx, _, hz = shape.half_extents
+        geom += (f'<geom name="{colour}_grip" type="box" size="{_vec((hx, shape.grip_half_y, hz))}" '
+                 f'density="0" contype="0" conaffinity="0" group="3" rgba="0 0 0 0"/>')
+    return geom
 
 
 def build_mjcf(triplet: Triplet, timestep: float, iterations: int, ls_iterations: int,
                cone: str = "pyramidal", impratio: float = 1.0,
-               pad_solimp: str = "0.99 0.995 0.001 0.5 2") -> str:
+               pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler") -> str:
+    eulerdamp = "disable" if integrator == "Euler" else "enable"
     meshes = "\n    ".join(
         f'<mesh name="{c}_mesh" vertex="{_vec(np.ravel(s.vertices))}"/>'
         for c, s in zip(OBJECTS, triplet.shapes) if s.kind == "mesh"
@@ -74,8 +85,8 @@ def build_mjcf(triplet: Triplet, timestep: float, iterations: int, ls_iterations
         for i, (c, s) in enumerate(zip(OBJECTS, triplet.shapes))
     )
     pad_pairs = "\n    ".join(
-        f'<pair geom1="{pad}" geom2="{c}" friction="1.2 1.2 0.005 0.0001 0.0001" solimp="{pad_solimp}"/>'
-        for pad in ("pad_left", "pad_right") for c in OBJECTS
+        f'<pair geom1="{pad}" geom2="{grip_geom_name(c, s)}" friction="1.2 1.2 0.005 0.0001 0.0001" solimp="{pad_solimp}"/>'
+        for pad in ("pad_left", "pad_right") for c, s in zip(OBJECTS, triplet.shapes)
     )
     obj_pairs = "\n    ".join(
         f'<pair geom1="{a}" geom2="{b}" friction="0.8 0.8 0.005 0.0001 0.0001"/>'
@@ -95,7 +106,9 @@ def build_mjcf(triplet: Triplet, timestep: float, iterations: int, ls_iterations
 <mujoco model="stack">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep}" iterations="{iterations}" ls_iterations="{ls_iterations}"
-          solver="Newton" cone="{cone}" impratio="{impratio}" integrator="implicitfast"/>
+          solver="Newton" cone="{cone}" impratio="{impratio}" integrator="{integrator}">
+    <flag eulerdamp="{eulerdamp}"/>
+  </option>
   <visual><global offwidth="640" offheight="480"/></visual>
   <default>
     <geom solref="0.02 1" solimp="0.95 0.99 0.001 0.5 2"/>
@@ -119,13 +132,13 @@ def build_mjcf(triplet: Triplet, timestep: float, iterations: int, ls_iterations
       <geom name="palm" type="box" size="0.05 0.015 0.01" pos="0 0 {pz + 0.045}" material="metal" contype="0" conaffinity="0" mass="0"/>
       <geom name="wrist" type="capsule" fromto="0 0 {pz + 0.055} 0 0 {pz + 0.12}" size="0.012" material="metal" contype="0" conaffinity="0" mass="0"/>
       <body name="finger_left" pos="{px} 0 0" gravcomp="1">
-        <joint name="finger_left" type="slide" axis="1 0 0" range="0 {FINGER_MAX}" damping="4" armature="0.05"/>
+        <joint name="finger_left" type="slide" axis="1 0 0" range="0 {FINGER_MAX}" damping="8" armature="0.05"/>
         <inertial pos="0 0 0.02" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
         <geom name="pad_left" type="box" size="{px} {py} {pz}" rgba="0.15 0.15 0.15 1" contype="0" conaffinity="0" mass="0"/>
         <geom name="link_left" type="box" size="{px} {py * 0.8} 0.02" pos="{px * 0.5} 0 {pz + 0.02}" material="metal" contype="0" conaffinity="0" mass="0"/>
       </body>
       <body name="finger_right" pos="{-px} 0 0" gravcomp="1">
-        <joint name="finger_right" type="slide" axis="-1 0 0" range="0 {FINGER_MAX}" damping="4" armature="0.05"/>
+        <joint name="finger_right" type="slide" axis="-1 0 0" range="0 {FINGER_MAX}" damping="8" armature="0.05"/>
         <inertial pos="0 0 0.02" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
         <geom name="pad_right" type="box" size="{px} {py} {pz}" rgba="0.15 0.15 0.15 1" contype="0" conaffinity="0" mass="0"/>
         <geom name="link_right" type="box" size="{px} {py * 0.8} 0.02" pos="{-px * 0.5} 0 {pz + 0.02}" material="metal" contype="0" conaffinity="0" mass="0"/>

@@ -9,6 +9,10 @@ either exact boxes (MJX's box collider) or convex meshes with 2n vertices
 Two-finger grasp convention: every red object has a pair of parallel faces
 normal to its local x axis, so the oracle (and a learner) can grasp it by
 aligning the fingers' closing axis with the object's local x axis (mod pi).
+The finger pads touch a mesh-shaped red object through an invisible box
+inscribed between those two faces (`grip_half_y`): MJX's box-box collider
+gives steady grasps, while its box-mesh collider lets a squeezed mesh jitter
+between the pads (contacts flicker, pads sink in by millimetres).
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ class Shape:
     kind: str  # "box" or "mesh"
     half_extents: tuple  # half sizes of the bounding box in the body frame (m)
     vertices: tuple = ()  # mesh only: ((x, y, z), ...) in the body frame
+    grip_half_y: float = 0.0  # mesh only: half width (y) of the box inscribed between the x faces
 
     @property
     def radius(self) -> float:
@@ -39,12 +44,13 @@ def box(name: str, sx: float, sy: float, sz: float) -> Shape:
     return Shape(name, "box", (sx / 2, sy / 2, sz / 2))
 
 
-def _centred(name: str, verts: np.ndarray) -> Shape:
+def _centred(name: str, verts: np.ndarray, grip_half_y: float = 0.0) -> Shape:
     lo, hi = verts.min(0), verts.max(0)
     centre = (lo + hi) / 2
     verts = verts - centre
     half = (hi - lo) / 2
-    return Shape(name, "mesh", tuple(float(h) for h in half), tuple(tuple(float(c) for c in v) for v in verts))
+    return Shape(name, "mesh", tuple(float(h) for h in half), tuple(tuple(float(c) for c in v) for v in verts),
+                 float(grip_half_y))
 
 
 def prism(name: str, sides: int, across: float, height: float, phase: float = 0.0) -> Shape:
@@ -62,28 +68,31 @@ def prism(name: str, sides: int, across: float, height: float, phase: float = 0.
     ring = np.stack([r * np.cos(angles), r * np.sin(angles)], -1)
     bottom = np.concatenate([ring, np.zeros((sides, 1))], -1)
     top = np.concatenate([ring, np.full((sides, 1), height)], -1)
-    return _centred(name, np.concatenate([bottom, top]))
+    # Between the two x faces of an even polygon lies a box as wide as one side.
+    grip = r * math.sin(math.pi / sides) if sides % 2 == 0 else 0.0
+    return _centred(name, np.concatenate([bottom, top]), grip)
 
 
-def extruded(name: str, profile_yz, length: float) -> Shape:
+def extruded(name: str, profile_yz, length: float, grip_half_y: float) -> Shape:
     """A prism whose cross-section `profile_yz` (convex polygon in the y-z plane,
     base edge on z=0) is extruded along x: the two end faces are normal to x."""
     p = np.asarray(profile_yz, dtype=np.float64)
     n = len(p)
     left = np.concatenate([np.full((n, 1), -length / 2), p], -1)
     right = np.concatenate([np.full((n, 1), length / 2), p], -1)
-    return _centred(name, np.concatenate([left, right]))
+    return _centred(name, np.concatenate([left, right]), grip_half_y)
 
 
 def trapezoid(name: str, bottom: float, top: float, height: float, length: float) -> Shape:
     """Isosceles trapezoid cross-section (in y-z), extruded along x."""
-    return extruded(name, [(-bottom / 2, 0), (bottom / 2, 0), (top / 2, height), (-top / 2, height)], length)
+    return extruded(name, [(-bottom / 2, 0), (bottom / 2, 0), (top / 2, height), (-top / 2, height)], length, top / 2)
 
 
 def parallelogram(name: str, width: float, height: float, shear: float, length: float) -> Shape:
     """Parallelogram cross-section (in y-z) sheared by `shear` metres over its
     height, extruded along x: the top face is offset from the base."""
-    return extruded(name, [(-width / 2, 0), (width / 2, 0), (width / 2 + shear, height), (-width / 2 + shear, height)], length)
+    return extruded(name, [(-width / 2, 0), (width / 2, 0), (width / 2 + shear, height), (-width / 2 + shear, height)], length,
+                    (width - shear) / 2)
 
 
 @dataclasses.dataclass(frozen=True)

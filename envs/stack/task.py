@@ -21,6 +21,7 @@ from envs.stack.scene import CONTROL_DT, MAX_SPEED, MAX_YAW_RATE
 from envs.stack.shapes import TRIPLETS
 
 TARGET_LEAD = 0.02  # m; position targets stay within this of the TCP (no wind-up when blocked)
+FINGER_STEP = 0.005  # m per finger per control step (0.1 m/s); 85 mm open -> closed in 8.5 steps
 TOUCH_DIST = 1e-3  # m; geoms closer than this count as touching
 
 
@@ -44,11 +45,11 @@ class StackEnv:
 
     def __init__(self, triplet: int = 1, sparse: bool = False, timestep: float = 0.01,
                  solver_iterations: int = 4, ls_iterations: int = 6,
-                 cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2"):
+                 cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
         self.triplet = triplet
         self.sparse = sparse
         self.shapes = TRIPLETS[triplet]
-        xml = scene.build_mjcf(self.shapes, timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp)
+        xml = scene.build_mjcf(self.shapes, timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
         self.mj_model = mujoco.MjModel.from_xml_string(xml)
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         self.n_substeps = int(round(CONTROL_DT / timestep))
@@ -59,6 +60,7 @@ class StackEnv:
         m = self.mj_model
         gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
         self._geom = {n: gid(n) for n in ("table", "pad_left", "pad_right", *scene.OBJECTS)}
+        self._geom["red_grip"] = gid(scene.grip_geom_name("red", self.shapes.red))
         self._half = np.array([s.half_extents for s in self.shapes.shapes], np.float32)  # [3, 3]
         self._radius = np.array([s.radius for s in self.shapes.shapes], np.float32)
         self._lo = np.concatenate([scene.WORKSPACE_LO, [-scene.YAW_LIMIT]]).astype(np.float32)
@@ -116,6 +118,8 @@ class StackEnv:
         target = jnp.clip(target, current - TARGET_LEAD, current + TARGET_LEAD)
         target = jnp.clip(target, self._lo, self._hi)
         finger = (1.0 - action[4]) * 0.5 * scene.FINGER_MAX  # +1 closes, -1 opens fully
+        # Slew-rate limit: fingers close at most FINGER_RATE, so they meet an object gently.
+        finger = data.ctrl[4] + jnp.clip(finger - data.ctrl[4], -FINGER_STEP, FINGER_STEP)
         data = data.replace(ctrl=jnp.concatenate([target, jnp.stack([finger, finger])]))
 
         data = jax.lax.fori_loop(0, self.n_substeps, lambda _, d: mjx.step(self.mjx_model, d), data)
@@ -159,9 +163,9 @@ class StackEnv:
         red_mat = _quat_to_mat(qpos[9:13])
         half = self._half
         touch = {k: self._touching(data, *k.split("-")) for k in
-                 ("pad_left-red", "pad_right-red", "red-blue", "table-red")}
-        grasped = touch["pad_left-red"] & touch["pad_right-red"]
-        touch_gripper = touch["pad_left-red"] | touch["pad_right-red"]
+                 ("pad_left-red_grip", "pad_right-red_grip", "red-blue", "table-red")}
+        grasped = touch["pad_left-red_grip"] & touch["pad_right-red_grip"]
+        touch_gripper = touch["pad_left-red_grip"] | touch["pad_right-red_grip"]
         red_blue_xy = jnp.linalg.norm(red[:2] - blue[:2])
         # Lowest point of red (any orientation) from its bounding box corners.
         red_bottom = red[2] - jnp.abs(red_mat[2]) @ half[0]
