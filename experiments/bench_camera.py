@@ -48,10 +48,12 @@ def _step_scan(env, steps):
 def _render_scan(pixels_env, steps):
     def run(data):
         def body(total, i):
-            # Nudge the geoms each iteration so the loop body cannot be hoisted.
-            moved = data.replace(geom_xpos=data.geom_xpos + 1e-6 * i.astype(jnp.float32))
+            # Nudge bodies and geoms each iteration so the loop body cannot be hoisted, and
+            # consume every pixel so no part of the image is dead code.
+            nudge = 1e-6 * i.astype(jnp.float32)
+            moved = data.replace(xpos=data.xpos + nudge, geom_xpos=data.geom_xpos + nudge)
             frames = jax.vmap(pixels_env.render)(moved)
-            return total + frames[:, 0, 0, 0].astype(jnp.int32), None
+            return total + jnp.sum(frames, axis=(1, 2, 3), dtype=jnp.int32), None
         return jax.lax.scan(body, jnp.zeros(data.qpos.shape[0], jnp.int32), jnp.arange(steps))[0]
     return jax.jit(run)
 
