@@ -44,23 +44,29 @@ its footprint allows); the gripper starts at a random position 12-20 cm high
 with a random yaw, fingers open.
 
 Physics: timestep 10 ms, 5 substeps per 50 ms control step (20 Hz),
-implicitfast integrator, Newton solver with 4 iterations and 6 line-search
-iterations, pyramidal friction cones. Why:
+semi-implicit Euler with `eulerdamp` disabled, Newton solver with 4
+iterations and 6 line-search iterations, pyramidal friction cones. Why:
   * 10 ms is the largest step at which the default contact time constant of
-    20 ms (MuJoCo clamps it to >= 2 timesteps) still holds a 5 cm cube without
-    visible sinking; longer steps make contacts soft enough that grasped
-    objects creep out of the fingers.
-  * implicitfast treats joint damping and actuator velocity terms implicitly,
-    so the stiff, well-damped gantry servos (kp 1000 N/m, 45 N s/m) and the
-    heavily damped fingers (60 N s/m: they close at ~0.1 m/s and cannot tunnel
-    through an object within a substep) are stable at 10 ms.
+    20 ms (MuJoCo clamps it to >= 2 timesteps) still holds a pinched object;
+    longer steps make contacts soft enough that grasped objects creep out.
+  * Explicit damping everywhere: with implicit damping (implicitfast, or
+    Euler's default eulerdamp) the constraint solver computes contact forces
+    for M while the integrator applies them through (M + h D)^-1, so damped
+    fingers under-apply the squeeze: pads sank 2-7 mm into objects and the
+    object rattled out of the grasp (oracle success fell to 50-75%). Explicit
+    damping is stable while h c / m < 2 for every damped joint; the gantry
+    (kp 1000 N/m, c 45 N s/m, 0.6 kg), wrist and fingers (kp 300 N/m, c 8 N s/m,
+    0.1 kg with armature) all have h c / m <= 0.8 and h omega <= 0.55.
+  * Finger targets are slew-limited to 5 mm per finger per control step
+    (0.1 m/s): fast fingers tunnel through an object within a substep and fling
+    it away.
   * The gantry is gravity-compensated: no sag, so a velocity command moves the
     TCP by exactly that amount.
   * Grasp creep: soft friction lets a pinched object slide at roughly
     (1 - d) g / (d b) (d the impedance, b = 2 / (d tau)); pad contacts use
     solimp d = 0.99-0.995 (default 0.9-0.95), which brings creep from
-    ~2 mm/s down to below what the episode can notice.
-  * Elliptic cones with impratio > 1 diverged with so few solver iterations;
+    ~2 mm/s down to below what an episode can notice.
+  * Elliptic cones with impratio 10 diverged with so few solver iterations;
     pyramidal cones with 4 Newton iterations are stable and cheap.
   * Reset places objects exactly at rest, so no settling simulation is needed
     (auto-reset runs reset inside every vmapped step, as lax.cond becomes a

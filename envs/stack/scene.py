@@ -11,6 +11,10 @@ opening. The gantry bodies are gravity-compensated, so position actuators hold
 them without sag and a velocity command moves the TCP by exactly
 `velocity * time` once the tracking transient has passed.
 
+Finger joints are damped (8 N s/m) but light, and damping is explicit (see
+the package docstring), so each damped joint keeps timestep * damping / mass
+below 1.
+
 Contacts are listed explicitly as <pair>s (every geom has contype=conaffinity=0):
 finger pads x objects, objects x objects, objects x table; 12 pairs in all.
 The gantry, palm and finger links are visual only.

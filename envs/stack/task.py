@@ -1,8 +1,9 @@
 """The stacking task: reset, step, observation, staged reward, success.
 
 Physics settings (see `StackEnv.__init__`): timestep 0.01 s, 5 substeps per
-0.05 s control step, implicitfast integrator, Newton solver with few
-iterations, pyramidal friction cones. Reasons are in the package docstring.
+0.05 s control step, semi-implicit Euler with explicit damping, Newton solver
+with few iterations, pyramidal friction cones. Reasons are in the package
+docstring (envs/stack/__init__.py).
 """
 from __future__ import annotations
 
@@ -44,8 +45,10 @@ class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, timestep: float = 0.01,
-                 solver_iterations: int = 4, ls_iterations: int = 6,
-                 cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
+                 solver_iterations: int = 4, ls_iterations: int = 6, cone: str = "pyramidal",
+                 impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2",
+                 integrator: str = "Euler"):
+        """Physics arguments are for experiments; `envs.stack.make` uses the defaults."""
         self.triplet = triplet
         self.sparse = sparse
         self.shapes = TRIPLETS[triplet]
