@@ -23,6 +23,8 @@ import jax.numpy as jnp
 
 import envs
 
+PARTS = ("physics", "pixels_env", "render", "render_half")
+
 
 def _timed(fn, *args, repeats):
     t0 = time.perf_counter()
@@ -64,7 +66,12 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=20, help="steps per timed call (one lax.scan)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", type=int, default=64)
+    parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated subset of {','.join(PARTS)}")
     args = parser.parse_args(argv)
+    parts = args.parts.split(",")
+    for part in parts:
+        if part not in PARTS:
+            raise ValueError(f"unknown part {part!r}; valid parts: {', '.join(PARTS)}")
 
     device = jax.devices()[0]
     physics_env = envs.make("stack")
@@ -74,11 +81,15 @@ def main(argv=None):
         keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
         rows = {}
         for name, env in (("physics", physics_env), ("pixels_env", pixels_env)):
+            if name not in parts:
+                continue
             state = jax.jit(jax.vmap(env.reset))(keys)
             seconds, compile_s = _timed(_step_scan(env, args.steps), state, jax.random.PRNGKey(1), repeats=args.repeats)
             rows[name] = (seconds, compile_s)
         data = jax.jit(jax.vmap(physics_env.reset))(keys).data
         for name, env in (("render", pixels_env), ("render_half", half_env)):
+            if name not in parts:
+                continue
             rows[name] = _timed(_render_scan(env, args.steps), data, repeats=args.repeats)
         fps = {}
         for name, (seconds, compile_s) in rows.items():
@@ -86,13 +97,12 @@ def main(argv=None):
             print(json.dumps({"bench": "camera", "what": name, "num_envs": num_envs, "steps": args.steps,
                               "env_frames_per_s": round(fps[name], 1), "seconds": round(seconds, 4),
                               "compile_s": round(compile_s, 1), "device": device.device_kind}), flush=True)
-        print(json.dumps({
-            "bench": "camera_summary", "num_envs": num_envs, "device": device.device_kind,
-            "physics_fps": round(fps["physics"], 1), "pixels_env_fps": round(fps["pixels_env"], 1),
-            "render_fps": round(fps["render"], 1), "render_half_fps": round(fps["render_half"], 1),
-            "render_over_physics": round(fps["physics"] / fps["render"], 3),
-            "pixels_env_over_physics": round(fps["physics"] / fps["pixels_env"], 3),
-        }), flush=True)
+        summary = {"bench": "camera_summary", "num_envs": num_envs, "device": device.device_kind}
+        summary.update({f"{name}_fps": round(value, 1) for name, value in fps.items()})
+        for name in ("render", "render_half", "pixels_env"):
+            if name in fps and "physics" in fps:
+                summary[f"{name}_over_physics"] = round(fps["physics"] / fps[name], 3)
+        print(json.dumps(summary), flush=True)
 
 
 if __name__ == "__main__":
