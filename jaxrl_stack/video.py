@@ -1,0 +1,46 @@
+"""Video of one evaluation episode of a trained agent, rendered by the project's ray-cast camera."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def episode_states(env, module, agent_state, seed: int = 0, explore: bool = False):
+    """Runs one episode with the deterministic policy; returns the env states [T, ...] up to its end."""
+    spec_len = getattr(env, "episode_length", 1000)
+    reset = jax.vmap(env.reset)
+    step = jax.vmap(env.step)
+
+    @jax.jit
+    def run(key):
+        k_env, key = jax.random.split(key)
+        state = reset(k_env[None])
+        carry = module.init_carry(agent_state, 1)
+
+        def body(c, k):
+            state, carry = c
+            action, carry = module.act(agent_state, carry, state.obs, state.info["first"], k, explore)
+            nxt = step(state, action)
+            return (nxt, carry), state
+
+        (last, _), states = jax.lax.scan(body, (state, carry), jax.random.split(key, spec_len))
+        return jax.tree.map(lambda x: x[:, 0], states), jax.tree.map(lambda x: x[0], last)
+
+    states, last = run(jax.random.PRNGKey(seed))
+    done = np.asarray(states.done)
+    end = int(np.argmax(done)) + 1 if done.any() else len(done)
+    # The state after the last action shows the final frame of the episode.
+    states = jax.tree.map(lambda xs, x: jnp.concatenate([xs[:end], x[None]]), states, last)
+    return states
+
+
+def record(env, module, agent_state, run_dir, size: int = 256, seed: int = 0) -> Path:
+    from envs.video import write_video
+
+    states = episode_states(env, module, agent_state, seed=seed)
+    base = getattr(env, "unwrapped", env)
+    dt = float(getattr(base, "dt", 0.05)) * int(getattr(env, "action_repeat", 1))
+    return write_video(Path(run_dir) / "video.mp4", env, states, fps=1.0 / dt, height=size)
