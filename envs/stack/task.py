@@ -21,7 +21,8 @@ from envs.stack import scene
 from envs.stack.scene import CONTROL_DT, MAX_SPEED, MAX_YAW_RATE
 from envs.stack.shapes import TRIPLETS
 
-TARGET_LEAD = 0.02  # m; position targets stay within this of the TCP (no wind-up when blocked)
+# Targets stay within this of the TCP (2 cm) and the wrist (0.2 rad): no wind-up when blocked.
+TARGET_LEAD = np.array([0.02, 0.02, 0.02, 0.2], np.float32)
 FINGER_STEP = 0.005  # m per finger per control step (0.1 m/s); 85 mm open -> closed in 8.5 steps
 TOUCH_DIST = 1e-3  # m; geoms closer than this count as touching
 
