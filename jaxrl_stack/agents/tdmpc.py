@@ -233,6 +233,7 @@ def batch_size(config: Config) -> int:
 
 
 def pretrain_steps(config: Config) -> int:
+    """The loop runs pretrain_update this many times once, when warm-up ends (v1's seed-phase burst)."""
     return config.seed_updates
 
 
