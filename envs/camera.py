@@ -294,7 +294,8 @@ class Renderer:
         rgba = _colours(m)
         group_on = np.asarray(geomgroup, bool)[np.clip(m.geom_group, 0, 5)]
         # mj_ray's rule: a geom with a material is hidden by its material's alpha, else by its own.
-        mat_alpha = np.where(m.geom_matid >= 0, m.mat_rgba[np.maximum(m.geom_matid, 0), 3], m.geom_rgba[:, 3])
+        mat_rgba = np.concatenate([m.mat_rgba, np.ones((1, 4))])  # index -1: no material
+        mat_alpha = np.where(m.geom_matid >= 0, mat_rgba[m.geom_matid, 3], m.geom_rgba[:, 3])
         visible = group_on & (mat_alpha > 0) & (rgba[:, 3] > 0)
         unsupported = visible & ~np.isin(m.geom_type, SUPPORTED_TYPES)
         if unsupported.any():

@@ -11,10 +11,10 @@ Views:
     `front_left` and `front_right` cameras, each rendered square at size x size,
     side by side (size x 2 size) and reduced to size x size by averaging pairs
     of columns. Rendering each camera directly at half width (one ray per
-    output pixel, same field of view) is *not* the same image: on a test
-    scene 7% of pixels differ by more than 8/255 (edges and floor texture), so
-    the default renders full width and pools; `pool=False` renders at half
-    width instead (half the rays).
+    output pixel, same field of view) is *not* the same image: on stack
+    states 4% of pixels differ by more than 8/255 (object edges and the table
+    texture; mean difference 1.1/255), so the default renders full width and
+    pools; `pool=False` renders at half width instead (half the rays).
   * stack_pixels, view="channels": both cameras at size x size, stacked on
     the channel axis (size x size x 6).
   * locomotion: one camera at size x size, camera 0 of the task's XML as in the

@@ -41,6 +41,17 @@ SCENE = """
   </worldbody>
 </mujoco>
 """
+SMALL_SCENE = """
+<mujoco>
+  <worldbody>
+    <geom type="plane" size="1 1 0.1" rgba=".3 .4 .5 1"/>
+    <camera name="front" pos="0 -1.2 0.6" xyaxes="1 0 0 0 0.45 0.9"/>
+    <camera name="top" pos="0 0 1.6" xyaxes="1 0 0 0 1 0"/>
+    <body pos="-0.2 0 0.1"><freejoint/><geom type="box" size=".06 .04 .05" rgba=".8 .1 .1 1"/></body>
+    <body pos="0.2 0 0.1"><freejoint/><geom type="box" size=".05 .05 .05" rgba=".1 .8 .1 1"/></body>
+  </worldbody>
+</mujoco>
+"""
 GEOMGROUP = np.array([1, 1, 1, 0, 0, 0], np.uint8)
 
 
@@ -124,8 +135,9 @@ def test_locomotion_scene_matches_mj_ray(task):
         assert hit > 0.1
 
 
-def test_stack_scene_matches_mj_ray():
-    env = envs.make("stack_pixels")
+@pytest.mark.parametrize("triplet", [1, 2])  # boxes; convex meshes
+def test_stack_scene_matches_mj_ray(triplet):
+    env = envs.make("stack_pixels", triplet=triplet)
     stack = env.unwrapped
     renderer = env.renderer
     assert {renderer.mj_model.camera(c).name for c in env.cameras} == {"front_left", "front_right"}
@@ -143,17 +155,19 @@ def test_stack_scene_matches_mj_ray():
             assert hit > 0.5
 
 
-@pytest.mark.parametrize("view,channels", [("side_by_side", 3), ("channels", 6)])
-def test_stack_pixels_obs_after_reset_and_step(view, channels):
-    env = envs.make("stack_pixels", view=view, include_state=True)
+def test_stack_pixels_obs_after_reset_and_step():
+    env = envs.make("stack_pixels", include_state=True)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     first = jax.eval_shape(jax.vmap(env.reset), keys)
     nxt = jax.eval_shape(jax.vmap(env.step), first, jax.ShapeDtypeStruct((2, env.action_size), jnp.float32))
     assert jax.tree.structure(first.obs) == jax.tree.structure(nxt.obs)
     assert _leaf_specs(first) == _leaf_specs(nxt)
-    assert first.obs["pixels"].shape == (2, 64, 64, channels) and first.obs["pixels"].dtype == jnp.uint8
+    assert first.obs["pixels"].shape == (2, 64, 64, 3) and first.obs["pixels"].dtype == jnp.uint8
     assert first.obs["state"].dtype == jnp.float32
     assert envs.spec(env).has_pixels
+    stacked = envs.make("stack_pixels", view="channels")
+    assert jax.eval_shape(stacked.reset, keys[0]).obs["pixels"].shape == (64, 64, 6)
+    assert stacked.observation_size == {"pixels": (64, 64, 6)}
 
 
 class _Shuffle:
@@ -166,7 +180,7 @@ class _Shuffle:
     action_size = 3
 
     def __init__(self):
-        self.mj_model = mujoco.MjModel.from_xml_string(SCENE)
+        self.mj_model = mujoco.MjModel.from_xml_string(SMALL_SCENE)
         self._data = _random_data(self.mj_model, np.random.default_rng(2))
 
     def reset(self, key):
