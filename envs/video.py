@@ -1,7 +1,7 @@
 """Videos of episodes, rendered by the same ray-cast camera as the pixel observations.
 
     frames = render_frames(env, states, cameras=("front_left", "front_right"))
-    path = write_video("episode.mp4", env, states, fps=20)
+    path = write_video("episode.mp4", env, states)  # real-time fps by default
 
 `states` is an episode as a list of `State`s or `mjx.Data`s, or one stacked
 pytree of either with a leading time axis (what a `lax.scan` returns). MP4 is
@@ -26,7 +26,8 @@ _CHUNK = 32  # frames rendered per compiled call (the last chunk is padded: one 
 
 def _stacked_data(states):
     if isinstance(states, (list, tuple)):
-        states = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+        states = [getattr(s, "data", s) for s in states]
+        return jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *states))
     return getattr(states, "data", states)  # a State's physics, or already mjx.Data
 
 
@@ -53,13 +54,15 @@ def render_frames(env, states, cameras=None, height: int = 240, width: int | Non
             data = mjx.camlight(mjx_model, data)
         return jnp.concatenate([renderer.render(data, c, height, width).rgb for c in cameras], axis=1)
 
-    render = jax.jit(jax.vmap(one))
+    # The whole episode goes in and each chunk is gathered inside the compiled call
+    # (eager indexing would compile one tiny program per field).
+    render = jax.jit(lambda data, idx: jax.vmap(one)(jax.tree.map(lambda x: x[idx], data)))
     data = _stacked_data(states)
     num = jax.tree.leaves(data)[0].shape[0]
     out = []
     for start in range(0, num, _CHUNK):
         idx = np.minimum(np.arange(start, start + _CHUNK), num - 1)
-        out.append(np.asarray(render(jax.tree.map(lambda x: x[idx], data)))[: num - start])
+        out.append(np.asarray(render(data, idx))[: num - start])
     return np.concatenate(out)
 
 
@@ -72,11 +75,21 @@ def has_mp4_encoder() -> bool:
         return shutil.which("ffmpeg") is not None
 
 
-def write_video(path, env, states, fps: float = 20.0, cameras=None, height: int = 240,
+def episode_fps(env) -> float:
+    """Frames per second of real time when one frame is stored per agent step."""
+    dt = getattr(getattr(env, "unwrapped", env), "dt", 0.05)
+    return 1.0 / (float(dt) * int(getattr(env, "action_repeat", 1)))
+
+
+def write_video(path, env, states, fps: float | None = None, cameras=None, height: int = 240,
                 width: int | None = None) -> pathlib.Path:
-    """Renders `states` (see render_frames) and writes MP4, or GIF without an encoder; returns the path."""
+    """Renders `states` (see render_frames) and writes MP4, or GIF without an encoder; returns the path.
+
+    `fps` defaults to real time (`episode_fps(env)`).
+    """
     import imageio
 
+    fps = fps or episode_fps(env)
     frames = render_frames(env, states, cameras=cameras, height=height, width=width)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

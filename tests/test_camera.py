@@ -230,6 +230,19 @@ def test_pixels_wrapper_is_a_scan_carry():
     assert diff.max() <= 1  # equal up to float rounding of differently fused programs
 
 
+def test_video_of_an_episode(tmp_path):
+    import imageio
+
+    from envs.video import write_video
+
+    env = _Shuffle()
+    states = [env.reset(jax.random.PRNGKey(i)) for i in range(3)]
+    path = write_video(tmp_path / "episode.mp4", env, states, fps=10, cameras=("front", "top"), height=24, width=32)
+    assert path.exists() and path.suffix in (".mp4", ".gif")  # GIF where no ffmpeg encoder is installed
+    frames = imageio.mimread(path)
+    assert len(frames) == 3 and frames[0].shape[:2] == (24, 64)  # two cameras side by side
+
+
 def test_options_are_validated():
     with pytest.raises(ValueError, match="view='stereo'"):
         envs.make("stack_pixels", view="stereo")
