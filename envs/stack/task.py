@@ -122,7 +122,7 @@ class StackEnv:
         target = jnp.clip(target, current - TARGET_LEAD, current + TARGET_LEAD)
         target = jnp.clip(target, self._lo, self._hi)
         finger = (1.0 - action[4]) * 0.5 * scene.FINGER_MAX  # +1 closes, -1 opens fully
-        # Slew-rate limit: fingers close at most FINGER_RATE, so they meet an object gently.
+        # Slew-rate limit: fingers move at most FINGER_STEP per control step, so they meet an object gently.
         finger = data.ctrl[4] + jnp.clip(finger - data.ctrl[4], -FINGER_STEP, FINGER_STEP)
         data = data.replace(ctrl=jnp.concatenate([target, jnp.stack([finger, finger])]))
 
@@ -154,7 +154,7 @@ class StackEnv:
         return obs.astype(jnp.float32)
 
     def _touching(self, data, a: str, b: str):
-        contact = data._impl.contact
+        contact = data._impl.contact if hasattr(data, "_impl") else data.contact
         ga, gb = self._geom[a], self._geom[b]
         g = contact.geom
         hit = ((g[:, 0] == ga) & (g[:, 1] == gb)) | ((g[:, 0] == gb) & (g[:, 1] == ga))
