@@ -21,17 +21,18 @@ def test_registry_lists_and_rejects():
 
 @pytest.fixture(scope="module")
 def cartpole():
-    return envs.make("cartpole_swingup", action_repeat=4, episode_steps=40)
+    """One env and one compiled reset/step pair (3 envs), shared by the tests below."""
+    env = envs.make("cartpole_swingup", action_repeat=4, episode_steps=40)
+    return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
 
 
 def test_locomotion_contract(cartpole):
-    env = cartpole
+    env, reset, step = cartpole
     spec = envs.spec(env)
     assert spec.obs.shape == (5,) and spec.obs.dtype == jnp.float32
     assert spec.action_size == 1 and spec.episode_length == 10 and spec.action_repeat == 4
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    s0 = jax.jit(jax.vmap(env.reset))(keys)
-    step = jax.jit(jax.vmap(env.step))
+    s0 = reset(keys)
     s1 = step(s0, jnp.zeros((3, 1)))
     # Identical pytree structure, shapes, dtypes and weak types after reset and step: a valid scan carry.
     assert jax.tree.structure(s0) == jax.tree.structure(s1)
@@ -42,14 +43,13 @@ def test_locomotion_contract(cartpole):
 
 
 def test_truncation_then_fresh_reset(cartpole):
-    env = cartpole
-    keys = jax.random.split(jax.random.PRNGKey(1), 2)
-    s = jax.jit(jax.vmap(env.reset))(keys)
-    step = jax.jit(jax.vmap(env.step))
+    env, reset, step = cartpole
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    s = reset(keys)
     first_obs = [np.asarray(s.obs)]
     dones, truncs, firsts = [], [], []
     for _ in range(22):
-        s = step(s, jnp.zeros((2, 1)))
+        s = step(s, jnp.zeros((3, 1)))
         dones.append(np.asarray(s.done)); truncs.append(np.asarray(s.info["truncation"]))
         firsts.append(np.asarray(s.info["first"]))
         if firsts[-1].all():
