@@ -17,7 +17,7 @@ Observation: flat float32 [60], layout in envs.stack.layout.
 
 Reward (per step, in [0, 1]), the staged reward of RGB-Stacking: stage k
 contributes (k + r_k) / 5 for the highest stage whose r_k > 0.01:
-  0 reach and grasp red   r0 = (near(|red - TCP|) + both pads touch red) / 2
+  0 reach and grasp red   r0 = (near(|red - TCP|, 1 cm, 25 cm) + both pads touch red) / 2
   1 lift red              r1 = grasped * min(height of red's bottom / 5 cm, 1)
   2 hover red above blue  r2 = grasped * red above blue's top * near(xy) * near(2 cm above)
   3 red stacked on blue   r3 = on blue (success without the gripper condition) * near(xy)

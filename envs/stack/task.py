@@ -180,7 +180,7 @@ class StackEnv:
                    & ~touch["table-red"] & ~touch_gripper)
         stacked_geom = (red_blue_xy < 0.05) & (red[2] - blue[2] > 0.02) & touch["red-blue"] & ~touch["table-red"]
 
-        reach = _near(jnp.linalg.norm(red - tcp), 0.01, 0.1)
+        reach = _near(jnp.linalg.norm(red - tcp), 0.01, 0.25)  # wide: some signal from anywhere in the workspace
         r0 = 0.5 * reach + 0.5 * grasped
         r1 = grasped * jnp.clip(lifted / 0.05, 0.0, 1.0)
         hover_height = red_bottom - (blue_top + 0.02)
