@@ -302,6 +302,7 @@ class Renderer:
             warnings.warn(f"camera: geoms {np.flatnonzero(unsupported).tolist()} have unsupported types "
                           f"{sorted(set(m.geom_type[unsupported].tolist()))} and are not rendered")
         self.groups = []
+        self._texels = None
         for gtype in SUPPORTED_TYPES:
             ids = np.flatnonzero(visible & (m.geom_type == gtype)).astype(np.int32)
             if ids.size == 0:
@@ -325,6 +326,19 @@ class Renderer:
                 extra["tex_meta"] = np.asarray(meta, np.float32)
             self.groups.append(_Group(gtype, ids, m.geom_size[ids].astype(np.float32),
                                       rgba[ids, :3].astype(np.float32), **extra))
+        # Per-geom tables (all geoms, indexed by geom id) for the winner of each ray.
+        self._size = m.geom_size.astype(np.float32)
+        self._type = m.geom_type.astype(np.int32)
+        self._rgb = rgba[:, :3].astype(np.float32)
+        self._tex_meta = np.zeros((m.ngeom, 5), np.float32)
+        self._mesh_slot = np.zeros(m.ngeom, np.int32)
+        self._planes = None
+        for grp in self.groups:
+            if grp.tex_meta is not None:
+                self._tex_meta[grp.ids] = grp.tex_meta
+            if grp.planes is not None:
+                self._planes = grp.planes
+                self._mesh_slot[grp.ids] = np.arange(len(grp.ids))
 
     # -- cameras -------------------------------------------------------------
 
@@ -368,8 +382,6 @@ class Renderer:
         num_rays = dirs.shape[0]
         best_t = jnp.full((num_rays,), _INF, jnp.float32)
         best_id = jnp.full((num_rays,), -1, jnp.int32)
-        best_n = jnp.zeros((num_rays, 3), jnp.float32)
-        best_rgb = jnp.zeros((num_rays, 3), jnp.float32)
         xpos = data.geom_xpos.astype(jnp.float32)
         xmat = data.geom_xmat.astype(jnp.float32)
         for grp in self.groups:
@@ -382,23 +394,29 @@ class Renderer:
             t = _HIT[grp.type](s, p, d, planes)  # [G, R]
             k = jnp.argmin(t, axis=0)
             tk = jnp.min(t, axis=0)
-            # Local hit point, normal and colour of the winning geom of this type only.
-            mk = mat[k]  # [R, 3, 3]
-            x = lo[k] + tk[:, None] * jnp.einsum("rji,rj->ri", mk, dirs)
-            x = jnp.where(jnp.isfinite(tk)[:, None], x, 0.0)
-            n_local = _NORMAL[grp.type](jnp.asarray(grp.size)[k], x, None if planes is None else planes[k, 0])
-            n = jnp.einsum("rij,rj->ri", mk, n_local)
-            rgb = jnp.asarray(grp.rgb)[k]
-            if grp.type == PLANE:
-                rgb = rgb * self._plane_texel(jnp.asarray(grp.tex_meta)[k], x)
             closer = tk < best_t
             best_t = jnp.where(closer, tk, best_t)
             best_id = jnp.where(closer, jnp.asarray(grp.ids)[k], best_id)
-            best_n = jnp.where(closer[:, None], n, best_n)
-            best_rgb = jnp.where(closer[:, None], rgb, best_rgb)
-        facing = jnp.sum(best_n * dirs, axis=-1, keepdims=True) > 0
-        best_n = jnp.where(facing, -best_n, best_n)
-        return best_t, best_id, best_n, best_rgb
+        # Hit point, normal and colour of the one winning geom per ray: a single
+        # gather per ray, and every present type's normal formula selected by type.
+        hit = jnp.isfinite(best_t)
+        gid = jnp.maximum(best_id, 0)
+        mat = xmat[gid]  # [R, 3, 3]
+        world = origin + jnp.where(hit, best_t, 0.0)[:, None] * dirs
+        x = jnp.einsum("rji,rj->ri", mat, world - xpos[gid])  # local hit point
+        size = jnp.asarray(self._size)[gid]
+        gtype = jnp.asarray(self._type)[gid]
+        planes = jnp.asarray(self._planes)[jnp.asarray(self._mesh_slot)[gid]] if self._planes is not None else None
+        n_local = jnp.zeros_like(x)
+        for grp in self.groups:
+            n_local = jnp.where((gtype == grp.type)[:, None], _NORMAL[grp.type](size, x, planes), n_local)
+        normal = jnp.einsum("rij,rj->ri", mat, n_local)
+        rgb = jnp.asarray(self._rgb)[gid]
+        if self._texels is not None:
+            rgb = rgb * self._plane_texel(jnp.asarray(self._tex_meta)[gid], x)
+        facing = jnp.sum(normal * dirs, axis=-1, keepdims=True) > 0
+        normal = jnp.where(facing, -normal, normal)
+        return best_t, best_id, normal, rgb
 
     def _plane_texel(self, meta, x):
         adr, w, h, sx, sy = (meta[:, i] for i in range(5))
