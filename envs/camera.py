@@ -7,6 +7,8 @@ traced program holds one vectorised intersection per geom type present in the
 model (a scene of boxes and meshes never evaluates the capsule code). Each
 intersection is written element-wise over [geoms, rays] so that XLA fuses it
 into the min-reduction over geoms instead of materialising [geoms, rays, ...].
+Only then is each ray's nearest geom gathered (pose, size, colour) and its
+analytic normal evaluated: one gather per ray, whatever the number of types.
 
 Conventions (matching native MuJoCo's `mj_ray` and default visualisation):
   * visible geoms: groups 0, 1, 2 (mjvOption's default), colour alpha > 0;
@@ -16,7 +18,10 @@ Conventions (matching native MuJoCo's `mj_ray` and default visualisation):
     2-D material texture is sampled (nearest texel), other textures are not.
   * depth is the distance along the ray in metres (`inf` where nothing is
     hit); segmentation is the geom id (-1 where nothing is hit).
-  * the camera is assumed to be outside every visible geom.
+  * the camera is assumed to be outside every visible geom; its field of
+    view is `cam_fovy` (sensor-size / intrinsics cameras are not modelled).
+  * geom sizes, colours and mesh hulls are constants of the MjModel given to
+    `Renderer`; per-env randomised sizes or colours in an mjx.Model are not seen.
 Lighting is Lambert: ambient + a headlight along the view direction + one
 directional light; no shadows, no specular highlights, no reflections.
 """
