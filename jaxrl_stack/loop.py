@@ -127,6 +127,8 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
         def random(_):
             a = jax.random.uniform(k_random, (n, spec.action_size), minval=-1.0, maxval=1.0)
             # Keep the actor memory in step with the episodes even while acting randomly.
+            if hasattr(agent, "observe"):
+                return a, agent.observe(carry.agent, carry.actor, env_state.obs, first, a)
             _, actor = agent.act(carry.agent, carry.actor, env_state.obs, first, k_act, True)
             return a, actor
 

@@ -163,6 +163,17 @@ def test_actor_carry_resets_on_first(state):
     np.testing.assert_allclose(b2[1:], b3[1:], rtol=1e-6)
 
 
+def test_observe_records_the_executed_action(state):
+    key = jax.random.PRNGKey(9)
+    frames = jax.random.randint(key, (2, ENVS, SIDE, SIDE, 3), 0, 256).astype(jnp.uint8)
+    carry = slac.init_carry(state, ENVS)
+    executed = jnp.full((ENVS, ACTIONS), 0.25)
+    carry = slac.observe(state, carry, {"pixels": frames[0]}, jnp.ones(ENVS), executed)
+    carry = slac.observe(state, carry, {"pixels": frames[1]}, jnp.zeros(ENVS), -executed)
+    np.testing.assert_allclose(carry.actions[:, -2:], jnp.stack([executed, -executed], 1))
+    assert bool(jnp.all(carry.frames[:, -1] == frames[1])) and bool(jnp.all(carry.frames[:, -2] == frames[0]))
+
+
 def test_replay_sequences_never_cross_an_episode_start():
     """Episodes of random lengths in a wrapped ring buffer; every masked-in step stays in the starting episode."""
     length = slac.sequence_length(slac.Config())

@@ -129,6 +129,11 @@ def test_warm_start_resets_where_an_episode_ended():
     np.testing.assert_allclose(c_stale.mean[0], c_fresh.mean[0], atol=1e-6)
     # Env 1 kept its (shifted) plan, so its plan differs.
     assert np.abs(np.asarray(c_stale.mean[1] - c_fresh.mean[1])).max() > 1e-3
+    # During random warm-up (observe) the plan is shifted, and cleared where an episode starts.
+    seen = tdmpc.observe(state, stale, obs, first, jnp.zeros((N, ACT)))
+    np.testing.assert_allclose(seen.mean[0], 0.0)
+    np.testing.assert_allclose(seen.mean[1, :-1], 0.9)
+    np.testing.assert_allclose(seen.mean[1, -1], 0.0)
 
 
 def test_output_shapes_and_ranges():

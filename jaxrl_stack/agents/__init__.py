@@ -14,6 +14,8 @@ Every agent is one module exposing, as module-level pure functions:
     batch_size(config)                       -> int, B
 
 Optional:
+    observe(state, carry, obs, first, action) -> carry: advance the actor memory for an action
+        chosen outside the agent (the loop's random warm-up); without it the loop calls act.
     pretrain_steps(config) -> int and pretrain_update(state, batch, key) -> (state, metrics):
         run that many times once, right after warm-up (SLAC's model pre-training).
 

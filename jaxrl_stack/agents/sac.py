@@ -133,6 +133,10 @@ def batch_size(config: Config) -> int:
     return config.batch_size
 
 
+def observe(state, carry, obs, first, action):
+    return carry
+
+
 def init_carry(state: AgentState, num_envs: int):
     return ()
 

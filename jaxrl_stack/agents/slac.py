@@ -315,9 +315,8 @@ def _sample_action(actor, params, x, key):
     return jnp.tanh(u), log_prob
 
 
-def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
-    """Slides each env's window by the new frame; an env that just reset fills it with that frame, zero actions."""
-    model, actor, _ = _nets(state.config, state.spec)
+def _slide(carry: ActorCarry, obs, first):
+    """The window with the new frame appended; an env that just reset is filled with it, zero actions."""
     pixels = obs["pixels"]  # [N, *pixels shape] uint8
     reset = first > 0
     expand = lambda m, x: m.reshape(m.shape + (1,) * (x.ndim - 1))
@@ -325,6 +324,19 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     filled = jnp.broadcast_to(pixels[:, None], carry.frames.shape)
     frames = jnp.where(expand(reset, carry.frames), filled, shifted)
     actions = jnp.where(expand(reset, carry.actions), 0.0, carry.actions)
+    return frames, actions
+
+
+def observe(state: AgentState, carry: ActorCarry, obs, first, action):
+    """Records a frame and an action chosen elsewhere (random warm-up), so the window holds what was executed."""
+    frames, actions = _slide(carry, obs, first)
+    return ActorCarry(frames=frames, actions=jnp.concatenate([actions, action[:, None]], 1)[:, 1:])
+
+
+def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
+    """Slides each env's window by the new frame; an env that just reset fills it with that frame, zero actions."""
+    model, actor, _ = _nets(state.config, state.spec)
+    frames, actions = _slide(carry, obs, first)
     features = model.apply(state.model, _images(frames, state.spec), method=LatentModel.encode)
     x = _actor_input(features, actions)
     if explore:

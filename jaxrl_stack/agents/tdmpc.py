@@ -366,6 +366,12 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     return jnp.clip(action, -1.0, 1.0), ActorCarry(mean=mean)
 
 
+def observe(state: AgentState, carry: ActorCarry, obs, first, action):
+    """Keeps the warm start in step with episodes when the action came from elsewhere (random warm-up)."""
+    shifted = jnp.concatenate([carry.mean[:, 1:], jnp.zeros_like(carry.mean[:, :1])], axis=1)
+    return ActorCarry(mean=shifted * (1.0 - first.astype(jnp.float32))[:, None, None])
+
+
 # ----------------------------------------------------------------------------- learning
 
 
