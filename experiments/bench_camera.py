@@ -4,10 +4,10 @@
     python experiments/bench_camera.py --num-envs 256 1024 4096   # GPU
 
 Prints one JSON line per measurement, then one summary line per env count:
-  physics      vmapped `stack` env step (5 MJX substeps per 0.05 s control step)
-  pixels_env   vmapped `stack_pixels` env step: physics + the 64x64x3 observation
   render       the observation alone (two cameras, each 64x64, pooled to 64x64x3)
   render_half  the observation rendered directly at half width (pool=False)
+  physics      vmapped `stack` env step (5 MJX substeps per 0.05 s control step)
+  pixels_env   vmapped `stack_pixels` env step: physics + the 64x64x3 observation
 Rates are env-frames/s: envs x steps / wall time, each a `lax.scan` of
 `--steps` steps compiled once and timed over `--repeats` calls (best call).
 `render_over_physics` is the render's time per frame over the physics step's.
@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 import envs
 
-PARTS = ("physics", "pixels_env", "render", "render_half")
+PARTS = ("render", "render_half", "physics", "pixels_env")  # run in this order
 
 
 def _timed(fn, *args, repeats):
@@ -77,31 +77,33 @@ def main(argv=None):
     physics_env = envs.make("stack")
     pixels_env = envs.make("stack_pixels", size=args.size)
     half_env = envs.make("stack_pixels", size=args.size, pool=False)
-    for num_envs in args.num_envs:
-        keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
-        rows = {}
-        for name, env in (("physics", physics_env), ("pixels_env", pixels_env)):
-            if name not in parts:
-                continue
-            state = jax.jit(jax.vmap(env.reset))(keys)
-            seconds, compile_s = _timed(_step_scan(env, args.steps), state, jax.random.PRNGKey(1), repeats=args.repeats)
-            rows[name] = (seconds, compile_s)
-        data = jax.jit(jax.vmap(physics_env.reset))(keys).data
-        for name, env in (("render", pixels_env), ("render_half", half_env)):
-            if name not in parts:
-                continue
-            rows[name] = _timed(_render_scan(env, args.steps), data, repeats=args.repeats)
-        fps = {}
-        for name, (seconds, compile_s) in rows.items():
-            fps[name] = num_envs * args.steps / seconds
+    # The renders come first (the point of the benchmark, and quick to compile), so
+    # a run cut short by a time limit has already printed them.
+    fps = {n: {} for n in args.num_envs}
+    for name in PARTS:
+        if name not in parts:
+            continue
+        for num_envs in args.num_envs:
+            keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
+            if name in ("render", "render_half"):
+                data = jax.jit(jax.vmap(physics_env.reset))(keys).data
+                env = pixels_env if name == "render" else half_env
+                seconds, compile_s = _timed(_render_scan(env, args.steps), data, repeats=args.repeats)
+            else:
+                env = physics_env if name == "physics" else pixels_env
+                state = jax.jit(jax.vmap(env.reset))(keys)
+                seconds, compile_s = _timed(_step_scan(env, args.steps), state, jax.random.PRNGKey(1),
+                                            repeats=args.repeats)
+            fps[num_envs][name] = num_envs * args.steps / seconds
             print(json.dumps({"bench": "camera", "what": name, "num_envs": num_envs, "steps": args.steps,
-                              "env_frames_per_s": round(fps[name], 1), "seconds": round(seconds, 4),
+                              "env_frames_per_s": round(fps[num_envs][name], 1), "seconds": round(seconds, 4),
                               "compile_s": round(compile_s, 1), "device": device.device_kind}), flush=True)
+    for num_envs, rates in fps.items():
         summary = {"bench": "camera_summary", "num_envs": num_envs, "device": device.device_kind}
-        summary.update({f"{name}_fps": round(value, 1) for name, value in fps.items()})
+        summary.update({f"{name}_fps": round(value, 1) for name, value in rates.items()})
         for name in ("render", "render_half", "pixels_env"):
-            if name in fps and "physics" in fps:
-                summary[f"{name}_over_physics"] = round(fps["physics"] / fps[name], 3)
+            if name in rates and "physics" in rates:
+                summary[f"{name}_over_physics"] = round(rates["physics"] / rates[name], 3)
         print(json.dumps(summary), flush=True)
 
 
