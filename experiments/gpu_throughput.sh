@@ -7,9 +7,9 @@ mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
 run() { local limit=$1 name=$2; shift 2; echo "== $name"; timeout "$limit" "$@" 2>&1 | grep -v -i warn | tee -a "$out/$name.log" | grep '^{' ; }
-run 120 sac python3 experiments/bench_loop.py --env cheetah_run --agent sac --preset gpu --steps 100 --num-envs 128 1024
-run 80 stack python3 experiments/bench_stack.py --num-envs 1024 4096 --steps 200
-run 110 camera python3 experiments/bench_camera.py --num-envs 256 1024 4096
-run 110 tdmpc python3 experiments/bench_loop.py --env cheetah_run --agent tdmpc --preset gpu --steps 20 --num-envs 16 256
-run 150 sac_learn python3 -m jaxrl_stack.cli train --env cheetah_run --agent sac --preset gpu --run-dir /tmp/sac128 --no-progress --train.checkpoint false
+run 80 sac python3 experiments/bench_loop.py --env cheetah_run --agent sac --preset gpu --steps 100 --num-envs 128 1024
+run 60 stack python3 experiments/bench_stack.py --num-envs 1024 4096 --steps 200
+run 190 camera python3 experiments/bench_camera.py --num-envs 256 1024 4096 --steps 20 --repeats 3
+run 90 tdmpc python3 experiments/bench_loop.py --env cheetah_run --agent tdmpc --preset gpu --steps 20 --num-envs 16 256
+run 130 sac_learn python3 -m jaxrl_stack.cli train --env cheetah_run --agent sac --preset gpu --run-dir /tmp/sac128 --no-progress --train.checkpoint false
 cp /tmp/sac128/metrics.csv "$out/sac_cheetah_128.csv" 2>/dev/null
