@@ -121,22 +121,14 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
 
 
 def check_sizes(train: TrainConfig, module, agent_config, action_repeat: int = 1):
-    if train.num_envs < 1:
-        raise ConfigError(f"train.num_envs={train.num_envs} must be >= 1")
-    if train.total_steps < 1:
-        raise ConfigError(f"train.total_steps={train.total_steps} must be >= 1")
-    if train.warmup_steps < 0:
-        raise ConfigError(f"train.warmup_steps={train.warmup_steps} must be >= 0")
-    if train.updates_per_step < 1:
-        raise ConfigError(f"train.updates_per_step={train.updates_per_step} must be >= 1")
-    if train.eval_episodes < 1:
-        raise ConfigError(f"train.eval_episodes={train.eval_episodes} must be >= 1")
-    if train.eval_every < 1:
-        raise ConfigError(f"train.eval_every={train.eval_every} must be >= 1")
-    if train.capacity_per_env < 0:
-        raise ConfigError(f"train.capacity_per_env={train.capacity_per_env} must be >= 0 (0 = automatic)")
+    minimum = dict(num_envs=1, total_steps=1, warmup_steps=0, updates_per_step=1, eval_episodes=1, eval_every=1,
+                   capacity_per_env=0)
+    for name, low in minimum.items():
+        value = getattr(train, name)
+        if value < low:
+            hint = " (0 = automatic)" if name == "capacity_per_env" else ""
+            raise ConfigError(f"train.{name}={value} must be >= {low}{hint}")
     batch = module.batch_size(agent_config)
-    seq = module.sequence_length(agent_config)
     if batch < 1:
         raise ConfigError(f"batch size {batch} must be >= 1")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 
@@ -117,3 +118,13 @@ def ensemble(module_cls, num: int):
     """
     return nn.vmap(module_cls, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None, out_axes=0,
                    axis_size=num)
+
+
+def sample_tanh_gaussian(mean, log_std, key):
+    """Reparameterised sample of tanh(N(mean, exp(log_std))) and its log-probability (summed over the last axis)."""
+    std = jnp.exp(log_std)
+    u = mean + std * jax.random.normal(key, mean.shape)
+    log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), -1)
+    # log|d tanh(u)/du| = 2 * (log 2 - u - softplus(-2u)), numerically stable.
+    log_prob -= jnp.sum(2 * (jnp.log(2.0) - u - jax.nn.softplus(-2 * u)), -1)
+    return jnp.tanh(u), log_prob

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxrl_stack.networks import MLP
+from jaxrl_stack.networks import MLP, sample_tanh_gaussian
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,12 +144,7 @@ def init_carry(state: AgentState, num_envs: int):
 def _sample_action(actor, params, obs, key):
     """Reparameterised tanh-Gaussian sample and its log-probability."""
     mean, log_std = actor.apply(params, obs)
-    std = jnp.exp(log_std)
-    u = mean + std * jax.random.normal(key, mean.shape)
-    log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), -1)
-    # log|d tanh(u)/du| = 2 * (log 2 - u - softplus(-2u)), numerically stable.
-    log_prob -= jnp.sum(2 * (jnp.log(2.0) - u - jax.nn.softplus(-2 * u)), -1)
-    return jnp.tanh(u), log_prob
+    return sample_tanh_gaussian(mean, log_std, key)
 
 
 def act(state: AgentState, carry, obs, first, key, explore: bool):

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxrl_stack.networks import MLP, ConvDecoder, ConvEncoder
+from jaxrl_stack.networks import MLP, ConvDecoder, ConvEncoder, sample_tanh_gaussian
 
 
 @dataclasses.dataclass(frozen=True)
@@ -307,12 +307,7 @@ def _actor_input(features, actions):
 def _sample_action(actor, params, x, key):
     """Reparameterised tanh-Gaussian sample and its log-probability."""
     mean, log_std = actor.apply(params, x)
-    std = jnp.exp(log_std)
-    u = mean + std * jax.random.normal(key, mean.shape)
-    log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), -1)
-    # log|d tanh(u)/du| = 2 * (log 2 - u - softplus(-2u)), numerically stable.
-    log_prob -= jnp.sum(2 * (jnp.log(2.0) - u - jax.nn.softplus(-2 * u)), -1)
-    return jnp.tanh(u), log_prob
+    return sample_tanh_gaussian(mean, log_std, key)
 
 
 def _slide(carry: ActorCarry, obs, first):
