@@ -113,3 +113,24 @@ def test_nan_stops_with_message_and_keeps_files(tmp_path):
     with pytest.raises(train.TrainingError, match=r"non-finite \w+ .* at env step \d+"):
         train.train(run, tmp_path, progress=False, log=lambda m: None)
     assert (tmp_path / "config.json").exists() and (tmp_path / "metrics.csv").exists()
+
+
+def test_interrupt_keeps_rows_and_saves_checkpoint(tmp_path, monkeypatch):
+    run = resolve("toy_point", "sac", seed=0, overrides={
+        "train.total_steps": 300, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10})
+    calls = []
+    real = train._check_finite
+
+    def interrupt_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(train, "_check_finite", interrupt_second)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(run, tmp_path, progress=False, log=lambda m: None)
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert len(rows) == 1 and (tmp_path / "config.json").exists()
+    assert (tmp_path / "checkpoint").exists()
