@@ -94,11 +94,6 @@ def _train(args, rest):
         raise ConfigError(f"--seeds {args.seeds} must be >= 1")
     run = resolve(args.env, args.agent, args.seed, overrides, profile=args.preset)
     run_dir = Path(args.run_dir or f"runs/{args.env}-{args.agent}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
-    try:
-        train_mod.check_replay(run.train, __import__("jaxrl_stack.agents", fromlist=["get"]).get(args.agent),
-                               run.agent_config, _action_repeat(run))
-    except ConfigError:
-        raise
     print(f"run folder: {run_dir}", file=sys.stderr)
     try:
         final = train_mod.train(run, run_dir, progress=not args.no_progress,
@@ -112,12 +107,6 @@ def _train(args, rest):
     ev = final.get("eval_return")
     print(json.dumps(dict(run_dir=str(run_dir), env_steps=final.get("env_steps"), eval_return=ev)))
     return 0
-
-
-def _action_repeat(run):
-    import envs
-
-    return envs.spec(envs.make(run.env, **run.env_options)).action_repeat
 
 
 def _eval(args):

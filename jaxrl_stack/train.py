@@ -19,7 +19,7 @@ import numpy as np
 
 import envs
 from jaxrl_stack import agents, checkpoint, loop
-from jaxrl_stack.config import ConfigError, RunConfig, check_replay
+from jaxrl_stack.config import RunConfig, check_replay
 
 
 class TrainingError(RuntimeError):
@@ -112,8 +112,8 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
     Returns the final metrics (per seed for a sweep). Raises TrainingError on a NaN.
     """
     run_dir = Path(run_dir)
+    env, module, spec, program = build(run)  # raises ConfigError before anything is compiled or written
     run_dir.mkdir(parents=True, exist_ok=True)
-    env, module, spec, program = build(run)
     with open(run_dir / "config.json", "w") as f:
         json.dump(dict(run.to_json(), seeds=seeds or None, action_repeat=spec.action_repeat,
                        episode_length=spec.episode_length, steps_per_chunk=program.steps_per_chunk,
