@@ -4,11 +4,13 @@ One ray per pixel from an MJCF camera (`data.cam_xpos`, `data.cam_xmat`, the
 model's `cam_fovy`) is intersected analytically with every visible geom. The
 geoms are grouped by type on the host when the `Renderer` is built, so the
 traced program holds one vectorised intersection per geom type present in the
-model (a scene of boxes and meshes never evaluates the capsule code). Each
-intersection is written element-wise over [geoms, rays] so that XLA fuses it
-into the min-reduction over geoms instead of materialising [geoms, rays, ...].
-Only then is each ray's nearest geom gathered (pose, size, colour) and its
-analytic normal evaluated: one gather per ray, whatever the number of types.
+model (a scene of boxes and meshes never evaluates the capsule code). The
+visible geoms are few and known at trace time, so the cast visits them one by
+one, keeping per ray the nearest distance, geom id, analytic normal and
+colour so far. Every operation is element-wise over the rays (poses and sizes
+are per-env scalars), so XLA fuses the whole cast and the shading into one
+loop that reads each ray's direction once and writes one packed RGB word per
+pixel: no [geoms, rays] intermediate and no per-ray gather.
 
 Conventions (matching native MuJoCo's `mj_ray` and default visualisation):
   * visible geoms: groups 0, 1, 2 (mjvOption's default), colour alpha > 0;
@@ -69,8 +71,8 @@ class Lighting:
 
 # ----------------------------------------------------------------------------
 # Ray-geom intersections in the geom's local frame.
-# Arguments are tuples of components: size (sx, sy, sz) [G, 1], origin
-# (px, py, pz) [G, 1] and direction (dx, dy, dz) [G, R]; result t [G, R].
+# Arguments are tuples of components: size (sx, sy, sz) and origin (px, py,
+# pz) are per-env scalars, the directions (dx, dy, dz) are [R]; result t [R].
 # Only the near root is used: the camera is outside the geom.
 # ----------------------------------------------------------------------------
 
@@ -147,72 +149,95 @@ def _hit_box(s, p, d, _):
     return jnp.where((t_near <= t_far) & (t_near >= 0.0), t_near, _INF)
 
 
-def _hit_mesh(s, p, d, planes):
-    """Convex hull as an intersection of half-spaces n.x <= c, planes [G, 1, F, 4]."""
-    n = [planes[..., i] for i in range(3)]
-    c = planes[..., 3]
-    num = c - (n[0] * p[0][..., None] + n[1] * p[1][..., None] + n[2] * p[2][..., None])  # [G, 1, F]
-    den = n[0] * d[0][..., None] + n[1] * d[1][..., None] + n[2] * d[2][..., None]  # [G, R, F]
-    t = num / jnp.where(jnp.abs(den) > _EPS, den, 1.0)
-    t_near = jnp.max(jnp.where(den < -_EPS, t, -_INF), axis=-1)
-    t_far = jnp.min(jnp.where(den > _EPS, t, _INF), axis=-1)
-    outside_parallel = jnp.any((jnp.abs(den) <= _EPS) & (num < 0.0), axis=-1)
-    return jnp.where((t_near <= t_far) & (t_near >= 0.0) & ~outside_parallel, t_near, _INF)
+def _hit_mesh_world(o, D, pos, mat, planes):
+    """Convex hull as the intersection of half-spaces n.x <= c (`planes` [F, 4], local frame).
+
+    The face planes are moved to the world frame (per-env scalars), so each
+    face costs one dot product per ray.
+    """
+    t_near, t_far, blocked = -_INF, _INF, False
+    for f in range(planes.shape[0]):
+        nw = [mat[i, 0] * planes[f, 0] + mat[i, 1] * planes[f, 1] + mat[i, 2] * planes[f, 2] for i in range(3)]
+        num = planes[f, 3] + sum(nw[i] * (pos[i] - o[i]) for i in range(3))
+        den = nw[0] * D[0] + nw[1] * D[1] + nw[2] * D[2]
+        t = num / jnp.where(jnp.abs(den) > _EPS, den, 1.0)
+        t_near = jnp.where(den < -_EPS, jnp.maximum(t_near, t), t_near)
+        t_far = jnp.where(den > _EPS, jnp.minimum(t_far, t), t_far)
+        blocked = blocked | ((jnp.abs(den) <= _EPS) & (num < 0.0))
+    return jnp.where((t_near <= t_far) & (t_near >= 0.0) & ~blocked, t_near, _INF)
+
+
+def _hit_geom(gtype, o, D, pos, mat, size, planes):
+    """Distance [R] along world rays (origin o, directions D, components) to one geom."""
+    if gtype == MESH:
+        return _hit_mesh_world(o, D, pos, mat, planes)
+    rel = tuple(o[i] - pos[i] for i in range(3))
+    if gtype == SPHERE:  # rotation-invariant
+        return _hit_sphere(size, rel, D, None)
+    p = tuple(mat[0, i] * rel[0] + mat[1, i] * rel[1] + mat[2, i] * rel[2] for i in range(3))
+    d = tuple(mat[0, i] * D[0] + mat[1, i] * D[1] + mat[2, i] * D[2] for i in range(3))
+    return _HIT[gtype](size, p, d, None)
 
 
 # ----------------------------------------------------------------------------
-# Analytic normals at a hit point x (local frame) of the winning geom, [R, 3].
+# Analytic normals at local hit points x = (x0, x1, x2) [R] on a geom of size
+# s = (s0, s1, s2); local components, element-wise like the intersections.
 # ----------------------------------------------------------------------------
 
 
-def _rmatvec(mat, v):
-    """mat.T @ v over leading axes, element-wise (for the few per-geom vectors)."""
-    return jnp.sum(mat * v[..., :, None], axis=-2)
-
-
-def _normalize(v):
-    return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), _EPS)
+def _unit(v):
+    inv = 1.0 / jnp.maximum(jnp.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), _EPS)
+    return tuple(c * inv for c in v)
 
 
 def _normal_plane(s, x, _):
-    return jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), x.shape)
+    return jnp.zeros_like(x[0]), jnp.zeros_like(x[0]), jnp.ones_like(x[0])
 
 
 def _normal_sphere(s, x, _):
-    return _normalize(x)
+    return _unit(x)
 
 
 def _normal_ellipsoid(s, x, _):
-    return _normalize(x / jnp.square(s))
+    return _unit(tuple(x[i] / (s[i] * s[i]) for i in range(3)))
 
 
 def _normal_capsule(s, x, _):
-    axis = jnp.stack([jnp.zeros_like(x[:, 0]), jnp.zeros_like(x[:, 0]), jnp.clip(x[:, 2], -s[:, 1], s[:, 1])], -1)
-    return _normalize(x - axis)
+    return _unit((x[0], x[1], x[2] - jnp.clip(x[2], -s[1], s[1])))
 
 
 def _normal_cylinder(s, x, _):
-    rho = jnp.sqrt(x[:, 0] ** 2 + x[:, 1] ** 2)
-    on_cap = (s[:, 1] - jnp.abs(x[:, 2])) * s[:, 0] < (s[:, 0] - rho) * s[:, 1]
-    cap = jnp.stack([jnp.zeros_like(rho), jnp.zeros_like(rho), jnp.sign(x[:, 2])], -1)
-    side = _normalize(x * jnp.array([1.0, 1.0, 0.0]))
-    return jnp.where(on_cap[:, None], cap, side)
+    rho = jnp.sqrt(x[0] * x[0] + x[1] * x[1])
+    on_cap = (s[1] - jnp.abs(x[2])) * s[0] < (s[0] - rho) * s[1]
+    side = _unit((x[0], x[1], jnp.zeros_like(x[0])))
+    cap = (0.0, 0.0, jnp.sign(x[2]))
+    return tuple(jnp.where(on_cap, c, sd) for c, sd in zip(cap, side))
 
 
 def _normal_box(s, x, _):
-    axis = jnp.argmax(jnp.abs(x) / s, axis=-1)
-    return jax.nn.one_hot(axis, 3) * jnp.sign(x)
+    # The face whose slab the point is closest to leaving: the largest |x_i| / s_i.
+    a = [jnp.abs(x[i]) / s[i] for i in range(3)]
+    ax0 = (a[0] >= a[1]) & (a[0] >= a[2])
+    ax1 = ~ax0 & (a[1] >= a[2])
+    ax2 = ~ax0 & ~ax1
+    return tuple(jnp.where(on, jnp.sign(x[i]), 0.0) for i, on in enumerate((ax0, ax1, ax2)))
 
 
 def _normal_mesh(s, x, planes):
+    """`planes`: the hull's faces, a list of F tuples (n0, n1, n2, c)."""
     # The face the ray entered through is the one the hit point lies on: the largest n.x - c.
-    excess = jnp.sum(planes[..., :3] * x[:, None, :], axis=-1) - planes[..., 3]
-    face = jnp.argmax(excess, axis=-1)
-    return jnp.take_along_axis(planes[..., :3], face[:, None, None], axis=1)[:, 0]
+    best = -_INF
+    n = (0.0, 0.0, 0.0)
+    for f in planes:
+        excess = f[0] * x[0] + f[1] * x[1] + f[2] * x[2] - f[3]
+        more = excess > best
+        best = jnp.where(more, excess, best)
+        n = tuple(jnp.where(more, f[i], n[i]) for i in range(3))
+    return n
 
 
 _HIT = {PLANE: _hit_plane, SPHERE: _hit_sphere, CAPSULE: _hit_capsule, ELLIPSOID: _hit_ellipsoid,
-        CYLINDER: _hit_cylinder, BOX: _hit_box, MESH: _hit_mesh}
+        CYLINDER: _hit_cylinder, BOX: _hit_box, MESH: None}  # meshes: _hit_mesh_world
 _NORMAL = {PLANE: _normal_plane, SPHERE: _normal_sphere, CAPSULE: _normal_capsule, ELLIPSOID: _normal_ellipsoid,
            CYLINDER: _normal_cylinder, BOX: _normal_box, MESH: _normal_mesh}
 SUPPORTED_TYPES = tuple(_HIT)
@@ -277,7 +302,8 @@ class _Group:
     ids: np.ndarray  # int32 [G]
     size: np.ndarray  # float32 [G, 3]
     rgb: np.ndarray  # float32 [G, 3]
-    planes: np.ndarray | None = None  # float32 [G, F, 4] (meshes)
+    planes: np.ndarray | None = None  # float32 [G, F, 4] (meshes), padded with 0.x <= 1
+    faces: tuple = ()  # per geom: its number of hull faces (meshes)
     tex_meta: np.ndarray | None = None  # float32 [G, 5] (planes): adr, w, h, scale x, scale y
 
 
@@ -325,25 +351,13 @@ class Renderer:
                 for i, h in enumerate(hulls):
                     planes[i, : len(h)] = h
                 extra["planes"] = planes.astype(np.float32)
+                extra["faces"] = tuple(len(h) for h in hulls)
             if gtype == PLANE:
                 texels, meta = _plane_textures(m, ids)
                 self._texels = jnp.asarray(texels)
                 extra["tex_meta"] = np.asarray(meta, np.float32)
             self.groups.append(_Group(gtype, ids, m.geom_size[ids].astype(np.float32),
                                       rgba[ids, :3].astype(np.float32), **extra))
-        # Per-geom tables (all geoms, indexed by geom id) for the winner of each ray.
-        self._size = m.geom_size.astype(np.float32)
-        self._type = m.geom_type.astype(np.int32)
-        self._rgb = rgba[:, :3].astype(np.float32)
-        self._tex_meta = np.zeros((m.ngeom, 5), np.float32)
-        self._mesh_slot = np.zeros(m.ngeom, np.int32)
-        self._planes = None
-        for grp in self.groups:
-            if grp.tex_meta is not None:
-                self._tex_meta[grp.ids] = grp.tex_meta
-            if grp.planes is not None:
-                self._planes = grp.planes
-                self._mesh_slot[grp.ids] = np.arange(len(grp.ids))
 
     # -- cameras -------------------------------------------------------------
 
@@ -358,6 +372,17 @@ class Renderer:
             raise ValueError(f"camera id {camera} out of range; the model has {self.mj_model.ncam} cameras")
         return int(camera)
 
+    def _camera_rays(self, data, cam: int, height: int, width: int, aspect: float | None):
+        """Camera position [3] and unit ray directions in the camera frame, 3 components of [H*W]."""
+        aspect = width / height if aspect is None else aspect
+        half = np.tan(np.deg2rad(self.fovy[cam]) / 2)
+        v = (1.0 - 2.0 * (np.arange(height) + 0.5) / height) * half
+        u = (2.0 * (np.arange(width) + 0.5) / width - 1.0) * half * aspect
+        local = np.stack([np.broadcast_to(u[None, :], (height, width)), np.broadcast_to(v[:, None], (height, width)),
+                          -np.ones((height, width))], -1).reshape(-1, 3)  # camera looks along its -z, y up
+        local = local / np.linalg.norm(local, axis=-1, keepdims=True)
+        return data.cam_xpos[cam].astype(jnp.float32), tuple(jnp.asarray(local[:, i], jnp.float32) for i in range(3))
+
     def rays(self, data, camera: int | str, height: int, width: int, aspect: float | None = None):
         """Ray origin [3] and unit directions [H, W, 3] (world frame) through pixel centres.
 
@@ -366,15 +391,10 @@ class Renderer:
         resolution, e.g. a square camera at half width.
         """
         cam = self.camera_id(camera)
-        aspect = width / height if aspect is None else aspect
-        half = np.tan(np.deg2rad(self.fovy[cam]) / 2)
-        v = (1.0 - 2.0 * (np.arange(height) + 0.5) / height) * half
-        u = (2.0 * (np.arange(width) + 0.5) / width - 1.0) * half * aspect
-        local = np.stack([np.broadcast_to(u[None, :], (height, width)), np.broadcast_to(v[:, None], (height, width)),
-                          -np.ones((height, width))], -1)  # camera looks along its -z, y up
-        local = jnp.asarray(local / np.linalg.norm(local, axis=-1, keepdims=True), jnp.float32)
+        origin, local = self._camera_rays(data, cam, height, width, aspect)
         xmat = data.cam_xmat[cam].astype(jnp.float32)
-        return data.cam_xpos[cam].astype(jnp.float32), local @ xmat.T
+        dirs = jnp.stack(local, -1) @ xmat.T
+        return origin, dirs.reshape(height, width, 3)
 
     # -- ray casting -----------------------------------------------------------
 
@@ -384,71 +404,88 @@ class Renderer:
         Returns depth [R] (inf: no hit), geom id [R] (-1), world normal [R, 3]
         (facing the ray) and base colour [R, 3] in [0, 1].
         """
-        num_rays = dirs.shape[0]
-        best_t = jnp.full((num_rays,), _INF, jnp.float32)
-        best_id = jnp.full((num_rays,), -1, jnp.int32)
+        t, gid, normal, rgb = self._cast(data, origin, tuple(dirs[:, i] for i in range(3)))
+        return t, gid, jnp.stack(normal, -1), jnp.stack(rgb, -1)
+
+    def _cast(self, data, origin, D):
+        """`cast` on direction components D = (Dx, Dy, Dz) [R]; normal and colour as components.
+
+        The geoms are visited one by one, keeping per ray the nearest hit so far and
+        that geom's id, world normal and colour (the normal is evaluated for every
+        geom and kept only where it is the nearest: cheaper than gathering the
+        winner's pose afterwards, and it keeps the whole cast one element-wise loop).
+        """
+        o = tuple(origin[i] for i in range(3))
+        best_t = jnp.full(D[0].shape, _INF, jnp.float32)
+        best_id = jnp.full(D[0].shape, -1, jnp.int32)
+        normal = (0.0, 0.0, 0.0)
+        rgb = (0.0, 0.0, 0.0)
         xpos = data.geom_xpos.astype(jnp.float32)
         xmat = data.geom_xmat.astype(jnp.float32)
         for grp in self.groups:
-            pos, mat = xpos[grp.ids], xmat[grp.ids]  # [G, 3], [G, 3, 3]
-            lo = _rmatvec(mat, origin[None] - pos)  # the origin in each geom's frame
-            p = tuple(lo[:, i, None] for i in range(3))  # [G, 1]
-            d = tuple(sum(mat[:, j, i, None] * dirs[None, :, j] for j in range(3)) for i in range(3))  # [G, R]
-            s = tuple(jnp.asarray(grp.size[:, i, None]) for i in range(3))
-            planes = None if grp.planes is None else jnp.asarray(grp.planes)[:, None]
-            t = _HIT[grp.type](s, p, d, planes)  # [G, R]
-            k = jnp.argmin(t, axis=0)
-            tk = jnp.min(t, axis=0)
-            closer = tk < best_t
-            best_t = jnp.where(closer, tk, best_t)
-            best_id = jnp.where(closer, jnp.asarray(grp.ids)[k], best_id)
-        # Hit point, normal and colour of the one winning geom per ray: a single
-        # gather per ray, and every present type's normal formula selected by type.
-        hit = jnp.isfinite(best_t)
-        gid = jnp.maximum(best_id, 0)
-        mat = xmat[gid]  # [R, 3, 3]
-        world = origin + jnp.where(hit, best_t, 0.0)[:, None] * dirs
-        x = jnp.einsum("rji,rj->ri", mat, world - xpos[gid])  # local hit point
-        size = jnp.asarray(self._size)[gid]
-        gtype = jnp.asarray(self._type)[gid]
-        planes = jnp.asarray(self._planes)[jnp.asarray(self._mesh_slot)[gid]] if self._planes is not None else None
-        n_local = jnp.zeros_like(x)
-        for grp in self.groups:
-            n_local = jnp.where((gtype == grp.type)[:, None], _NORMAL[grp.type](size, x, planes), n_local)
-        normal = jnp.einsum("rij,rj->ri", mat, n_local)
-        rgb = jnp.asarray(self._rgb)[gid]
-        if self._texels is not None:
-            rgb = rgb * self._plane_texel(jnp.asarray(self._tex_meta)[gid], x)
-        facing = jnp.sum(normal * dirs, axis=-1, keepdims=True) > 0
-        normal = jnp.where(facing, -normal, normal)
-        return best_t, best_id, normal, rgb
+            for k, g in enumerate(grp.ids):
+                planes = None if grp.planes is None else grp.planes[k, : grp.faces[k]]
+                size = tuple(float(s) for s in grp.size[k])
+                pos, mat = xpos[g], xmat[g]
+                t = _hit_geom(grp.type, o, D, pos, mat, size, planes)
+                tt = jnp.where(jnp.isfinite(t), t, 0.0)
+                rel = [o[i] + tt * D[i] - pos[i] for i in range(3)]
+                x = tuple(mat[0, i] * rel[0] + mat[1, i] * rel[1] + mat[2, i] * rel[2] for i in range(3))
+                faces = None if planes is None else [tuple(float(v) for v in f) for f in planes]
+                n = _NORMAL[grp.type](size, x, faces)
+                n = [mat[i, 0] * n[0] + mat[i, 1] * n[1] + mat[i, 2] * n[2] for i in range(3)]
+                colour = [float(c) for c in grp.rgb[k]]
+                if grp.tex_meta is not None and grp.tex_meta[k, 0] > 0:
+                    texel = self._plane_texel([float(v) for v in grp.tex_meta[k]], x)
+                    colour = [colour[i] * texel[i] for i in range(3)]
+                closer = t < best_t
+                best_t = jnp.where(closer, t, best_t)
+                best_id = jnp.where(closer, jnp.int32(g), best_id)
+                normal = tuple(jnp.where(closer, n[i], normal[i]) for i in range(3))
+                rgb = tuple(jnp.where(closer, colour[i], rgb[i]) for i in range(3))
+        facing = normal[0] * D[0] + normal[1] * D[1] + normal[2] * D[2] > 0
+        normal = [jnp.where(facing, -c, c) for c in normal]
+        return best_t, best_id, tuple(normal), tuple(rgb)
 
     def _plane_texel(self, meta, x):
-        adr, w, h, sx, sy = (meta[:, i] for i in range(5))
-        col = jnp.floor(jnp.mod(x[:, 0] * sx, 1.0) * w)
-        row = jnp.floor(jnp.mod(x[:, 1] * sy, 1.0) * h)
+        adr, w, h, sx, sy = meta
+        col = jnp.floor(jnp.mod(x[0] * sx, 1.0) * w)
+        row = jnp.floor(jnp.mod(x[1] * sy, 1.0) * h)
         idx = adr + jnp.clip(row, 0, h - 1) * w + jnp.clip(col, 0, w - 1)
         texel = self._texels[idx.astype(jnp.int32)]
-        return jnp.where((adr > 0)[:, None], texel, 1.0)
+        return [jnp.where(adr > 0, texel[:, i], 1.0) for i in range(3)]
 
     def shade(self, dirs, t, normal, rgb):
-        """Lambert-shaded uint8 colours [R, 3]; background where t is inf."""
+        """Lambert-shaded uint8 colours [R, 3] from `cast`'s outputs; background where t is inf."""
+        split = lambda x: tuple(x[:, i] for i in range(3))  # noqa: E731
+        return self._shade(split(dirs), t, split(normal), split(rgb))
+
+    def _shade(self, D, t, normal, rgb):
+        """`shade` on components."""
         lt = self.lighting
-        light = jnp.asarray(lt.direction, jnp.float32)
-        light = light / jnp.linalg.norm(light)
-        lambert = (lt.ambient + lt.headlight * jnp.maximum(-jnp.sum(normal * dirs, -1), 0.0)
-                   + lt.diffuse * jnp.maximum(-normal @ light, 0.0))
-        colour = rgb * lambert[:, None]
-        up = 0.5 * (dirs[:, 2:3] + 1.0)
-        sky = up * jnp.asarray(lt.sky_top) + (1.0 - up) * jnp.asarray(lt.sky_bottom)
-        colour = jnp.where(jnp.isfinite(t)[:, None], colour, sky)
-        return jnp.round(jnp.clip(colour, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+        light = np.asarray(lt.direction, np.float64)
+        light = light / np.linalg.norm(light)
+        view = -(normal[0] * D[0] + normal[1] * D[1] + normal[2] * D[2])
+        sun = -(normal[0] * light[0] + normal[1] * light[1] + normal[2] * light[2])
+        lambert = lt.ambient + lt.headlight * jnp.maximum(view, 0.0) + lt.diffuse * jnp.maximum(sun, 0.0)
+        up = 0.5 * (D[2] + 1.0)
+        hit = jnp.isfinite(t)
+        packed = jnp.zeros(t.shape, jnp.uint32)
+        for i in range(3):
+            sky = up * lt.sky_top[i] + (1.0 - up) * lt.sky_bottom[i]
+            colour = jnp.where(hit, rgb[i] * lambert, sky)
+            packed = packed | (jnp.round(jnp.clip(colour, 0.0, 1.0) * 255.0).astype(jnp.uint32) << (8 * i))
+        # One packed word per ray: XLA evaluates the (fused) cast once per ray rather than once
+        # per channel; the bytes are little-endian (r, g, b, 0).
+        return jax.lax.bitcast_convert_type(packed, jnp.uint8)[..., :3]
 
     def render(self, data, camera: int | str, height: int, width: int, aspect: float | None = None) -> Frame:
         """Renders one camera of one (un-batched) `mjx.Data`; `jax.vmap` it over envs."""
-        origin, dirs = self.rays(data, camera, height, width, aspect)
-        flat = dirs.reshape(-1, 3)
-        t, geom, normal, rgb = self.cast(data, origin, flat)
-        pixels = self.shade(flat, t, normal, rgb)
+        cam = self.camera_id(camera)
+        origin, local = self._camera_rays(data, cam, height, width, aspect)
+        xmat = data.cam_xmat[cam].astype(jnp.float32)
+        D = tuple(xmat[i, 0] * local[0] + xmat[i, 1] * local[1] + xmat[i, 2] * local[2] for i in range(3))
+        t, geom, normal, rgb = self._cast(data, origin, D)
+        pixels = self._shade(D, t, normal, rgb)
         return Frame(rgb=pixels.reshape(height, width, 3), depth=t.reshape(height, width),
                      segmentation=geom.reshape(height, width))
