@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 import inspect
 
-from envs.core import EnvSpec, State, spec  # noqa: F401
+from envs.core import EnvSpec, State, batch_step, spec  # noqa: F401
 
 _REGISTRY = {
     "cartpole_swingup": "envs.locomotion:FACTORIES.cartpole_swingup",

@@ -83,6 +83,11 @@ class Wrapper:
     def step(self, state, action):
         return self.env.step(state, action)
 
+    def step_batch(self, states, actions):
+        """`step` over a leading env axis. Wrappers that can do better than `jax.vmap`
+        (auto-reset: compute resets only when some env needs one) override it."""
+        return jax.vmap(self.step)(states, actions)
+
     def __getattr__(self, name):
         if name == "env":
             raise AttributeError(name)
@@ -114,6 +119,9 @@ class Canonicalize(Wrapper):
 
     def step(self, state, action):
         return jax.tree.map(_canonical, self.env.step(state, action))
+
+    def step_batch(self, states, actions):
+        return jax.tree.map(_canonical, self.env.step_batch(states, actions))
 
 
 class ActionRepeat(Wrapper):
@@ -172,6 +180,11 @@ class AutoReset(Wrapper):
 
     The reset key is carried in `info["reset_key"]` and split on every reset, so
     every episode starts from a new random state (not a cached one).
+
+    Under `jax.vmap`, `step` computes both the step and the reset for every env
+    and selects; some resets are far dearer than a step (DM-Control's cheetah
+    settles for hundreds of physics steps), so `step_batch` computes the resets
+    only on the steps where some env needs one (a `lax.cond` on the whole batch).
     """
 
     def reset(self, key):
@@ -180,22 +193,42 @@ class AutoReset(Wrapper):
         info = dict(state.info, first=jnp.ones((), jnp.float32), reset_key=reset_key)
         return state.replace(info=info)
 
-    def step(self, state, action):
-        reset_key, key = jax.random.split(state.info["reset_key"])
+    def _fresh(self, state):
+        _, key = jax.random.split(state.info["reset_key"])
+        fresh = self.env.reset(key)
+        return fresh.replace(reward=jnp.zeros_like(state.reward))
+
+    def _advance(self, state, action):
         inner = state.replace(info={k: v for k, v in state.info.items() if k not in ("first", "reset_key")})
+        return self.env.step(inner, action)
 
-        def do_reset(_):
-            fresh = self.env.reset(key)
-            return fresh.replace(reward=jnp.zeros_like(state.reward))
-
-        def do_step(_):
-            return self.env.step(inner, action)
-
-        was_done = state.done > 0
-        # lax.cond becomes a select under vmap; both branches are cheap relative to training.
-        nxt = jax.lax.cond(was_done, do_reset, do_step, None)
+    @staticmethod
+    def _mark(nxt, state, was_done):
+        reset_key, _ = jax.random.split(state.info["reset_key"])
         info = dict(nxt.info, first=jnp.where(was_done, 1.0, 0.0).astype(jnp.float32), reset_key=reset_key)
         return nxt.replace(info=info)
+
+    def step(self, state, action):
+        was_done = state.done > 0
+        nxt = jax.lax.cond(was_done, lambda _: self._fresh(state), lambda _: self._advance(state, action), None)
+        return self._mark(nxt, state, was_done)
+
+    def step_batch(self, states, actions):
+        was_done = states.done > 0  # [N]
+        stepped = jax.vmap(self._advance)(states, actions)
+
+        def with_resets(_):
+            fresh = jax.vmap(self._fresh)(states)
+            pick = lambda a, b: jnp.where(was_done.reshape(was_done.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+            return jax.tree.map(pick, fresh, stepped)
+
+        nxt = jax.lax.cond(jnp.any(was_done), with_resets, lambda _: stepped, None)
+        return jax.vmap(self._mark)(nxt, states, was_done)
+
+
+def batch_step(env):
+    """`step` over a leading env axis: the env's own `step_batch` where it has one, else `jax.vmap`."""
+    return getattr(env, "step_batch", None) or jax.vmap(env.step)
 
 
 def wrap(env, episode_length: int, action_repeat: int = 1):

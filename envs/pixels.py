@@ -89,6 +89,11 @@ class Pixels(core.Wrapper):
         inner = state.replace(obs=info.pop("state_obs"), info=info)
         return self._observe(self.env.step(inner, action))
 
+    def step_batch(self, states, actions):
+        info = dict(states.info)
+        inner = states.replace(obs=info.pop("state_obs"), info=info)
+        return jax.vmap(self._observe)(self.env.step_batch(inner, actions))
+
     @property
     def observation_size(self):
         channels = 3 * len(self.cameras) if self.layout == "channels" else 3

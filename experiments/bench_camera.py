@@ -42,7 +42,7 @@ def _step_scan(env, steps):
     def run(state, key):
         def body(s, k):
             action = jax.random.uniform(k, s.reward.shape + (env.action_size,), minval=-1.0, maxval=1.0)
-            return jax.vmap(env.step)(s, action), None
+            return envs.batch_step(env)(s, action), None
         return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
     return jax.jit(run)
 

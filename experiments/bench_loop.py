@@ -35,7 +35,7 @@ def env_rate(env, num_envs, steps, repeats=3):
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (num_envs, spec.action_size), minval=-1, maxval=1)
-            return jax.vmap(env.step)(s, a), None
+            return envs.batch_step(env)(s, a), None
         state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state
 

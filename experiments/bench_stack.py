@@ -28,7 +28,7 @@ def bench(num_envs: int, steps: int, triplet: int, episode_steps: int, repeats: 
             s, k = carry
             k, ka = jax.random.split(k)
             a = jax.random.uniform(ka, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
+            s = envs.batch_step(env)(s, a)
             return (s, k), s.reward.mean()
         (state, key), rewards = jax.lax.scan(body, (state, key), None, length=steps)
         return state, key, rewards.mean()

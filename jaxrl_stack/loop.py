@@ -91,7 +91,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
     capacity = capacity_for(cfg, ar)
     has_pretrain = hasattr(agent, "pretrain_steps") and agent.pretrain_steps(agent_config) > 0
     reset = jax.vmap(env.reset)
-    step_env = jax.vmap(env.step)
+    step_env = envs_pkg.batch_step(env)  # resets computed only when some env needs one
 
     def init(key):
         k_agent, k_env, k_carry = jax.random.split(key, 3)

@@ -12,7 +12,9 @@ def episode_states(env, module, agent_state, seed: int = 0, explore: bool = Fals
     """Runs one episode with the deterministic policy; returns the env states [T, ...] up to its end."""
     spec_len = getattr(env, "episode_length", 1000)
     reset = jax.vmap(env.reset)
-    step = jax.vmap(env.step)
+    import envs
+
+    step = envs.batch_step(env)
 
     @jax.jit
     def run(key):

@@ -89,3 +89,22 @@ def test_action_repeat_sums_rewards():
     b = env3.step(b, jnp.full(1, 0.3))
     np.testing.assert_allclose(b.reward, total, rtol=1e-5)
     np.testing.assert_allclose(b.obs, a.obs, rtol=1e-5)
+
+
+def test_step_batch_equals_vmapped_step():
+    """The batched auto-reset (resets only when some env is done) gives vmap(step)'s states."""
+    env = envs.make("toy_point", episode_length=7)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    s_vmap = s_batch = jax.vmap(env.reset)(keys)
+    vstep, bstep = jax.jit(jax.vmap(env.step)), jax.jit(envs.batch_step(env))
+    rng = np.random.default_rng(0)
+    firsts = []
+    for _ in range(20):
+        # Different actions per env: toy_point terminates at the goal, so episodes end at different steps.
+        a = jnp.asarray(rng.uniform(-1, 1, (4, env.action_size)), jnp.float32)
+        s_vmap, s_batch = vstep(s_vmap, a), bstep(s_batch, a)
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6), s_vmap, s_batch)
+        firsts.append(np.asarray(s_batch.info["first"]))
+    firsts = np.stack(firsts)
+    assert firsts.any() and not firsts.all(axis=0).any()  # resets happened, on some steps only
+    assert bstep._cache_size() == 1
