@@ -237,10 +237,10 @@ def _normal_mesh(s, x, planes):
 
 
 _HIT = {PLANE: _hit_plane, SPHERE: _hit_sphere, CAPSULE: _hit_capsule, ELLIPSOID: _hit_ellipsoid,
-        CYLINDER: _hit_cylinder, BOX: _hit_box, MESH: None}  # meshes: _hit_mesh_world
+        CYLINDER: _hit_cylinder, BOX: _hit_box}  # meshes: _hit_mesh_world, in the world frame
 _NORMAL = {PLANE: _normal_plane, SPHERE: _normal_sphere, CAPSULE: _normal_capsule, ELLIPSOID: _normal_ellipsoid,
            CYLINDER: _normal_cylinder, BOX: _normal_box, MESH: _normal_mesh}
-SUPPORTED_TYPES = tuple(_HIT)
+SUPPORTED_TYPES = tuple(_NORMAL)
 
 
 # ----------------------------------------------------------------------------
@@ -373,15 +373,18 @@ class Renderer:
         return int(camera)
 
     def _camera_rays(self, data, cam: int, height: int, width: int, aspect: float | None):
-        """Camera position [3] and unit ray directions in the camera frame, 3 components of [H*W]."""
+        """Camera position [3] and unit world ray directions, 3 components of [H*W]."""
         aspect = width / height if aspect is None else aspect
         half = np.tan(np.deg2rad(self.fovy[cam]) / 2)
         v = (1.0 - 2.0 * (np.arange(height) + 0.5) / height) * half
         u = (2.0 * (np.arange(width) + 0.5) / width - 1.0) * half * aspect
         local = np.stack([np.broadcast_to(u[None, :], (height, width)), np.broadcast_to(v[:, None], (height, width)),
                           -np.ones((height, width))], -1).reshape(-1, 3)  # camera looks along its -z, y up
-        local = local / np.linalg.norm(local, axis=-1, keepdims=True)
-        return data.cam_xpos[cam].astype(jnp.float32), tuple(jnp.asarray(local[:, i], jnp.float32) for i in range(3))
+        local = (local / np.linalg.norm(local, axis=-1, keepdims=True)).astype(np.float32)
+        xmat = data.cam_xmat[cam].astype(jnp.float32)
+        # World directions element-wise (constants times the camera's rotation): fuses into the cast.
+        D = tuple(xmat[i, 0] * local[:, 0] + xmat[i, 1] * local[:, 1] + xmat[i, 2] * local[:, 2] for i in range(3))
+        return data.cam_xpos[cam].astype(jnp.float32), D
 
     def rays(self, data, camera: int | str, height: int, width: int, aspect: float | None = None):
         """Ray origin [3] and unit directions [H, W, 3] (world frame) through pixel centres.
@@ -391,10 +394,8 @@ class Renderer:
         resolution, e.g. a square camera at half width.
         """
         cam = self.camera_id(camera)
-        origin, local = self._camera_rays(data, cam, height, width, aspect)
-        xmat = data.cam_xmat[cam].astype(jnp.float32)
-        dirs = jnp.stack(local, -1) @ xmat.T
-        return origin, dirs.reshape(height, width, 3)
+        origin, D = self._camera_rays(data, cam, height, width, aspect)
+        return origin, jnp.stack(D, -1).reshape(height, width, 3)
 
     # -- ray casting -----------------------------------------------------------
 
@@ -448,12 +449,13 @@ class Renderer:
         return best_t, best_id, tuple(normal), tuple(rgb)
 
     def _plane_texel(self, meta, x):
+        """Nearest texel (r, g, b) of a textured plane (`meta`: adr, w, h, scale x, scale y) at local hit points x."""
         adr, w, h, sx, sy = meta
         col = jnp.floor(jnp.mod(x[0] * sx, 1.0) * w)
         row = jnp.floor(jnp.mod(x[1] * sy, 1.0) * h)
         idx = adr + jnp.clip(row, 0, h - 1) * w + jnp.clip(col, 0, w - 1)
         texel = self._texels[idx.astype(jnp.int32)]
-        return [jnp.where(adr > 0, texel[:, i], 1.0) for i in range(3)]
+        return [texel[:, i] for i in range(3)]
 
     def shade(self, dirs, t, normal, rgb):
         """Lambert-shaded uint8 colours [R, 3] from `cast`'s outputs; background where t is inf."""
@@ -482,9 +484,7 @@ class Renderer:
     def render(self, data, camera: int | str, height: int, width: int, aspect: float | None = None) -> Frame:
         """Renders one camera of one (un-batched) `mjx.Data`; `jax.vmap` it over envs."""
         cam = self.camera_id(camera)
-        origin, local = self._camera_rays(data, cam, height, width, aspect)
-        xmat = data.cam_xmat[cam].astype(jnp.float32)
-        D = tuple(xmat[i, 0] * local[0] + xmat[i, 1] * local[1] + xmat[i, 2] * local[2] for i in range(3))
+        origin, D = self._camera_rays(data, cam, height, width, aspect)
         t, geom, normal, rgb = self._cast(data, origin, D)
         pixels = self._shade(D, t, normal, rgb)
         return Frame(rgb=pixels.reshape(height, width, 3), depth=t.reshape(height, width),

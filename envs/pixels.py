@@ -84,15 +84,17 @@ class Pixels(core.Wrapper):
     def reset(self, key):
         return self._observe(self.env.reset(key))
 
-    def step(self, state, action):
+    @staticmethod
+    def _inner(state):
+        """The inner env's own state: its observation back in place (batched or not)."""
         info = dict(state.info)
-        inner = state.replace(obs=info.pop("state_obs"), info=info)
-        return self._observe(self.env.step(inner, action))
+        return state.replace(obs=info.pop("state_obs"), info=info)
+
+    def step(self, state, action):
+        return self._observe(self.env.step(self._inner(state), action))
 
     def step_batch(self, states, actions):
-        info = dict(states.info)
-        inner = states.replace(obs=info.pop("state_obs"), info=info)
-        return jax.vmap(self._observe)(self.env.step_batch(inner, actions))
+        return jax.vmap(self._observe)(self.env.step_batch(self._inner(states), actions))
 
     @property
     def observation_size(self):
