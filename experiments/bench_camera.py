@@ -6,8 +6,8 @@
 Prints one JSON line per measurement, then one summary line per env count:
   render       the observation alone (two cameras, each 64x64, pooled to 64x64x3)
   render_half  the observation rendered directly at half width (pool=False)
-  physics      vmapped `stack` env step (5 MJX substeps per 0.05 s control step)
-  pixels_env   vmapped `stack_pixels` env step: physics + the 64x64x3 observation
+  physics      batched `stack` env step (`envs.batch_step`) (5 MJX substeps per 0.05 s control step)
+  pixels_env   batched `stack_pixels` env step: physics + the 64x64x3 observation
 Rates are env-frames/s: envs x steps / wall time, each a `lax.scan` of
 `--steps` steps compiled once and timed over `--repeats` calls (best call).
 `render_over_physics` is the render's time per frame over the physics step's.

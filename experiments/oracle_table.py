@@ -31,7 +31,7 @@ def evaluate(triplet: int, episodes: int, episode_steps: int, seed: int, sparse:
         state = jax.vmap(env.reset)(keys)
 
         def body(s, _):
-            s = jax.vmap(env.step)(s, jax.vmap(policy)(s.obs))
+            s = envs.batch_step(env)(s, jax.vmap(policy)(s.obs))
             return s, (s.reward, s.metrics["success"], s.metrics["stage"])
 
         _, (reward, success, stage) = jax.lax.scan(body, state, None, length=episode_steps)
