@@ -1,7 +1,7 @@
 """Throughput of the fused training program next to the raw env with random actions.
 
-For each --num-envs value, in one process: (1) env-steps/s of `envs.batch_step(env)` (the batched step the loop uses) under
-`lax.scan` with uniform random actions; (2) env-steps/s of the full training chunk
+For each --num-envs value, in one process: (1) env-steps/s of `envs.batch_step(env)`
+(the batched step the loop uses) under `lax.scan` with uniform random actions; (2) env-steps/s of the full training chunk
 (act -> step -> replay add -> K updates) with updates running every step. Prints one
 JSON line per setting; the ratio train/env is the number to compare across machines.
 
