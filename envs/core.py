@@ -227,8 +227,31 @@ class AutoReset(Wrapper):
 
 
 def batch_step(env):
-    """`step` over a leading env axis: the env's own `step_batch` where it has one, else `jax.vmap`."""
-    return getattr(env, "step_batch", None) or jax.vmap(env.step)
+    """`step` over a leading env axis: the env's own `step_batch` where it has one, else `jax.vmap`.
+
+    Envs are independent, so under a further `jax.vmap` (a seed sweep: [seeds, envs, ...])
+    the returned function merges the two axes into one env axis and steps that. This keeps the
+    auto-reset's batch-level `lax.cond` a real branch; a plain vmap would turn it into a
+    select that runs the reset on every step.
+    """
+    inner = getattr(env, "step_batch", None) or jax.vmap(env.step)
+
+    @jax.custom_batching.custom_vmap
+    def step(states, actions):
+        return inner(states, actions)
+
+    @step.def_vmap
+    def _merged(axis_size, in_batched, states, actions):
+        def merge(x, batched):
+            x = x if batched else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+            return x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])
+
+        flat = [jax.tree.map(merge, arg, batched) for arg, batched in zip((states, actions), in_batched)]
+        out = step(*flat)  # recursive: an outer vmap merges its axis too
+        out = jax.tree.map(lambda x: x.reshape((axis_size, x.shape[0] // axis_size) + x.shape[1:]), out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return step
 
 
 def wrap(env, episode_length: int, action_repeat: int = 1):

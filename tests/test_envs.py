@@ -108,3 +108,25 @@ def test_step_batch_equals_vmapped_step():
     firsts = np.stack(firsts)
     assert firsts.any() and not firsts.all(axis=0).any()  # resets happened, on some steps only
     assert bstep._cache_size() == 1
+
+
+def test_batch_step_under_seed_vmap_keeps_the_reset_branch():
+    """Vmapped over seeds, batch_step equals stepping each seed alone, and the reset stays a `cond`."""
+    env = envs.make("toy_point", episode_length=5)
+    seeds, n = 3, 4
+    keys = jax.random.split(jax.random.PRNGKey(2), seeds * n).reshape(seeds, n, 2)
+    states = jax.vmap(jax.vmap(env.reset))(keys)
+    bstep = envs.batch_step(env)
+    sweep = jax.jit(jax.vmap(bstep))
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        a = jnp.asarray(rng.uniform(-1, 1, (seeds, n, env.action_size)), jnp.float32)
+        alone = [bstep(jax.tree.map(lambda x: x[i], states), a[i]) for i in range(seeds)]
+        states = sweep(states, a)
+        for i in range(seeds):
+            jax.tree.map(lambda x, y: np.testing.assert_allclose(x[i], y, rtol=1e-6, atol=1e-6), states, alone[i])
+    assert states.info["first"].any()
+    # Two nested vmaps too; the jaxpr keeps a cond (a plain vmap would lower it to a select).
+    nested = jax.make_jaxpr(jax.vmap(jax.vmap(bstep)))(jax.tree.map(lambda x: x[None], states), a[None])
+    assert "cond[" in str(nested)
+    assert "cond[" not in str(jax.make_jaxpr(jax.vmap(jax.vmap(env.step)))(states, a))
