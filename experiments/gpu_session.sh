@@ -5,6 +5,7 @@
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
+#   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs alone
 #   The learning runs of a phase share the one GPU (each process gets a slice of its memory),
 #   so their wall-clock times are those of a shared GPU.
 set -u
@@ -42,7 +43,14 @@ case $phase in
     tdmpc 16 4; tdmpc 256 64 ;;
   learning_b)  # SLAC on cheetah_run_pixels and stack_pixels triplet 1, TD-MPC at 1 env
     slac cheetah_run_pixels cheetah; slac stack_pixels stack --env.triplet 1; tdmpc 1 1 ;;
-  *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b"; exit 2 ;;
+  # One run with the GPU to itself (time-slicing hurts the small, latency-bound kernels most):
+  tdmpc_256) tdmpc 256 64 ;;
+  tdmpc_16) tdmpc 16 4 ;;
+  tdmpc_1) tdmpc 1 1 ;;
+  slac_cheetah) slac cheetah_run_pixels cheetah ;;
+  slac_stack) slac stack_pixels stack --env.triplet 1 ;;
+  *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
+       "slac_cheetah, slac_stack"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
