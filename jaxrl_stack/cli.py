@@ -3,6 +3,7 @@
     jaxrl-stack train --env cartpole_swingup --agent sac --seed 0 --total-steps 100000 \
         --num-envs 8 --run-dir runs/x --agent.lr 3e-4 --env.action_repeat 4 --train.updates_per_step 2
     jaxrl-stack sweep --seeds 4 --env cartpole_swingup --agent sac
+    jaxrl-stack train --resume runs/x        # continue a run saved with --train.save_state true
     jaxrl-stack eval --run-dir runs/x [--video]
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -17,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from jaxrl_stack.config import ConfigError, PROFILES, resolve
+from jaxrl_stack.config import ConfigError, PROFILES, from_json, resolve
 
 
 def _split_overrides(rest: list[str]) -> dict:
@@ -54,6 +55,10 @@ def _parser():
         s.add_argument("--no-progress", action="store_true", help="no progress bar")
         if name == "sweep":
             s.add_argument("--seeds", type=int, required=True, help="number of seeds, run as one vmapped program")
+        else:
+            s.add_argument("--resume", default=None, metavar="RUN_DIR",
+                           help="continue a run (or sweep) saved with --train.save_state true; "
+                                "its config.json gives every option")
     e = sub.add_parser("eval", help="evaluate a saved run")
     e.add_argument("--run-dir", required=True)
     e.add_argument("--episodes", type=int, default=10)
@@ -82,9 +87,27 @@ def main(argv=None):
         return 2
 
 
+def _resume(args, rest):
+    from jaxrl_stack.config import from_json
+
+    run_dir = Path(args.resume)
+    if not (run_dir / "config.json").exists():
+        raise ConfigError(f"no config.json in {run_dir}; --resume takes the folder of a training run")
+    given = rest + [f"--{k.replace('_', '-')}" for k in ("total_steps", "num_envs", "run_dir")
+                    if getattr(args, k) is not None]
+    if given:
+        raise ConfigError(f"--resume takes every option from {run_dir / 'config.json'}; drop {' '.join(given)}")
+    cfg = json.load(open(run_dir / "config.json"))
+    return from_json(cfg), run_dir, cfg.get("seeds") or 0
+
+
 def _train(args, rest):
     from jaxrl_stack import train as train_mod
 
+    if getattr(args, "resume", None):
+        run, run_dir, seeds = _resume(args, rest)
+        print(f"run folder: {run_dir}", file=sys.stderr)
+        return _run(train_mod, run, run_dir, args, seeds, resume=True)
     overrides = _split_overrides(rest)
     if args.total_steps is not None:
         overrides["train.total_steps"] = args.total_steps
@@ -95,10 +118,13 @@ def _train(args, rest):
     run = resolve(args.env, args.agent, args.seed, overrides, profile=args.preset)
     run_dir = Path(args.run_dir or f"runs/{args.env}-{args.agent}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
     print(f"run folder: {run_dir}", file=sys.stderr)
+    return _run(train_mod, run, run_dir, args, args.seeds if args.command == "sweep" else 0)
+
+
+def _run(train_mod, run, run_dir, args, seeds, resume=False):
     try:
-        final = train_mod.train(run, run_dir, progress=not args.no_progress,
-                                seeds=args.seeds if args.command == "sweep" else 0,
-                                log=lambda m: print(m, file=sys.stderr))
+        final = train_mod.train(run, run_dir, progress=not args.no_progress, seeds=seeds,
+                                log=lambda m: print(m, file=sys.stderr), resume=resume)
     except train_mod.TrainingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -120,16 +146,16 @@ def _eval(args):
     if not (run_dir / "config.json").exists():
         raise ConfigError(f"no config.json in {run_dir}; pass the folder of a training run")
     cfg = json.load(open(run_dir / "config.json"))
-    module = agents.get(cfg["agent"])
-    agent_config = module.Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["agent_config"].items()})
-    env = envs.make(cfg["env"], **cfg["env_options"])
+    run = from_json(cfg)
+    module, agent_config = agents.get(run.agent), run.agent_config
+    env = envs.make(run.env, **run.env_options)
     spec = envs.spec(env)
     state = module.init(jax.random.PRNGKey(0), spec, agent_config)
     ckpt = run_dir / "checkpoint"
     if not ckpt.exists():
         raise ConfigError(f"no checkpoint in {run_dir}")
     state = checkpoint.restore(ckpt, state)
-    train_cfg = dataclasses.replace(loop.TrainConfig(**cfg["train"]), eval_episodes=args.episodes)
+    train_cfg = dataclasses.replace(run.train, eval_episodes=args.episodes)
     program = loop.build(env, module, agent_config, train_cfg, spec=spec)
     out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(cfg["seed"] + 20_000)))
     result = {k: float(v) for k, v in out.items()}

@@ -120,6 +120,14 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
                      train=train)
 
 
+def from_json(cfg: dict) -> RunConfig:
+    """The RunConfig that a run folder's config.json was written from."""
+    module = agents.get(cfg["agent"])
+    agent_config = module.Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["agent_config"].items()})
+    return RunConfig(env=cfg["env"], agent=cfg["agent"], seed=int(cfg["seed"]), env_options=dict(cfg["env_options"]),
+                     agent_config=agent_config, train=TrainConfig(**cfg["train"]))
+
+
 def check_sizes(train: TrainConfig, module, agent_config, action_repeat: int = 1):
     minimum = dict(num_envs=1, total_steps=1, warmup_steps=0, updates_per_step=1, eval_episodes=1, eval_every=1,
                    capacity_per_env=0)

@@ -35,6 +35,9 @@ class TrainConfig:
     """Evaluation episodes, run in parallel envs with the deterministic policy."""
     checkpoint: bool = True
     """Save the agent state with orbax at the end of the run (and on interruption)."""
+    save_state: bool = False
+    """After every evaluation, also save the whole training state (agent, replay, envs, keys) to
+    state.npz, so that `jaxrl-stack train --resume DIR` continues the run from there."""
 
 
 @struct.dataclass

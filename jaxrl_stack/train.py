@@ -19,7 +19,7 @@ import numpy as np
 
 import envs
 from jaxrl_stack import agents, checkpoint, loop
-from jaxrl_stack.config import RunConfig, check_replay
+from jaxrl_stack.config import ConfigError, RunConfig, check_replay
 
 
 class TrainingError(RuntimeError):
@@ -29,11 +29,17 @@ class TrainingError(RuntimeError):
 class MetricsWriter:
     """Appends rows to metrics.csv and flushes each one, so an interrupted run keeps its rows."""
 
-    def __init__(self, path: Path, columns):
+    def __init__(self, path: Path, columns, keep_until: float | None = None):
+        """`keep_until` (resuming): keep the file's rows up to that many env steps and append after them."""
         self.columns = list(columns)
+        kept = []
+        if keep_until is not None and Path(path).exists():
+            kept = [r for r in csv.DictReader(open(path)) if float(r["env_steps"]) <= keep_until]
         self.file = open(path, "w", newline="")
         self.writer = csv.DictWriter(self.file, fieldnames=self.columns, extrasaction="ignore")
         self.writer.writeheader()
+        for r in kept:
+            self.writer.writerow(r)
         self.file.flush()
 
     def write(self, row: dict):
@@ -57,6 +63,37 @@ def build(run: RunConfig):
     check_replay(run.train, module, run.agent_config, spec.action_repeat)
     program = loop.build(env, module, run.agent_config, run.train, spec=spec)
     return env, module, spec, program
+
+
+STATE_FILE = "state.npz"
+
+
+def save_state(path: Path, carry, env_steps: int, wall_time: float):
+    """The whole training carry as numbered arrays, written to a temporary file and then renamed."""
+    leaves = [np.asarray(x) for x in jax.tree.leaves(jax.device_get(carry))]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, env_steps=env_steps, wall_time=wall_time, **{f"leaf_{i}": x for i, x in enumerate(leaves)})
+    tmp.replace(path)
+
+
+def load_state(path: Path, template):
+    """Restores a carry saved by `save_state` into the structure of `template`; returns (carry, env_steps, wall)."""
+    leaves, treedef = jax.tree.flatten(template)
+    with np.load(path) as data:
+        saved = [data[f"leaf_{i}"] for i in range(len([k for k in data.files if k.startswith("leaf_")]))]
+        env_steps, wall = int(data["env_steps"]), float(data["wall_time"])
+    if len(saved) != len(leaves):
+        raise ConfigError(f"{path} holds {len(saved)} arrays but this run's state has {len(leaves)}; "
+                          f"was it written by a run with another configuration?")
+    restored = []
+    for i, (x, ref) in enumerate(zip(saved, leaves)):
+        if x.shape != ref.shape:
+            raise ConfigError(f"{path}: array {i} has shape {x.shape}, this run's state needs {ref.shape}")
+        if x.dtype != ref.dtype:
+            x = x.view(ref.dtype)  # e.g. bfloat16, stored as raw 2-byte values
+        restored.append(jnp.asarray(x))
+    return jax.tree.unflatten(treedef, restored), env_steps, wall
 
 
 def _check_finite(metrics: dict, env_steps: int, seed_label: str = ""):
@@ -106,18 +143,29 @@ def _progress(total, disable):
                 bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
 
 
-def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=print) -> dict:
+def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=print, resume: bool = False) -> dict:
     """Runs training; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1.
 
+    `resume` continues the run saved in `run_dir` (see `TrainConfig.save_state`) from its last
+    evaluation, with the same results as a run that was never stopped.
     Returns the final metrics (per seed for a sweep). Raises TrainingError on a NaN.
     """
     run_dir = Path(run_dir)
     env, module, spec, program = build(run)  # raises ConfigError before anything is compiled or written
+    if resume and not (run_dir / STATE_FILE).exists():
+        raise ConfigError(f"no {STATE_FILE} in {run_dir} to resume from; runs save it with --train.save_state true")
+    if resume:
+        with np.load(run_dir / STATE_FILE) as saved:
+            saved_steps = int(saved["env_steps"])
+        total = program.num_chunks * program.steps_per_chunk * program.env_steps_per_iteration
+        if saved_steps >= total:
+            raise ConfigError(f"the run in {run_dir} already finished ({saved_steps} of {total} env steps)")
     run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / "config.json", "w") as f:
-        json.dump(dict(run.to_json(), seeds=seeds or None, action_repeat=spec.action_repeat,
-                       episode_length=spec.episode_length, steps_per_chunk=program.steps_per_chunk,
-                       num_chunks=program.num_chunks), f, indent=2)
+    if not resume:
+        with open(run_dir / "config.json", "w") as f:
+            json.dump(dict(run.to_json(), seeds=seeds or None, action_repeat=spec.action_repeat,
+                           episode_length=spec.episode_length, steps_per_chunk=program.steps_per_chunk,
+                           num_chunks=program.num_chunks), f, indent=2)
 
     sweep = seeds > 0
     if sweep:
@@ -139,23 +187,31 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
     seed_dirs = [run_dir / f"seed_{run.seed + i}" for i in range(seeds)] if sweep else [run_dir]
     for d in seed_dirs:
         d.mkdir(parents=True, exist_ok=True)
-    writers = [MetricsWriter(d / "metrics.csv", columns) for d in seed_dirs]
+    carry = init(keys)
+    eval_key = jax.random.PRNGKey(run.seed + 10_000)
+    env_steps, wall0, first_chunk = 0, 0.0, 0
+    if resume:
+        carry, env_steps, wall0 = load_state(run_dir / STATE_FILE, carry)
+        first_chunk = env_steps // (program.steps_per_chunk * program.env_steps_per_iteration)
+        for _ in range(first_chunk):  # the evaluation keys the earlier chunks used
+            eval_key, _ = jax.random.split(eval_key)
+        log(f"resuming {run_dir} at env step {env_steps}")
+    keep = env_steps if resume else None
+    writers = [MetricsWriter(d / "metrics.csv", columns, keep) for d in seed_dirs]
     summary = None
     if sweep:
         summary = MetricsWriter(run_dir / "summary.csv", ["env_steps", "wall_time", "sps", "eval_return_mean",
-                                                          "eval_return_std", "episode_return_mean"])
+                                                          "eval_return_std", "episode_return_mean"], keep)
 
-    carry = init(keys)
-    eval_key = jax.random.PRNGKey(run.seed + 10_000)
     total = program.num_chunks * program.steps_per_chunk * program.env_steps_per_iteration
     bar = _progress(total, not progress)
-    start = time.perf_counter()
-    last_time, last_steps = start, 0
-    env_steps = 0
+    bar.update(env_steps)
+    start = time.perf_counter() - wall0
+    last_time, last_steps = time.perf_counter(), env_steps
     last = {}
     warmup_iterations = -(-run.train.warmup_steps // program.env_steps_per_iteration)
     try:
-        for i in range(program.num_chunks):
+        for i in range(first_chunk, program.num_chunks):
             carry, metrics = chunk(carry)
             iteration = program.steps_per_chunk * (i + 1)
             env_steps = iteration * program.env_steps_per_iteration
@@ -186,6 +242,8 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
                                    if np.any(np.isfinite(metrics["episode_return"])) else float("nan")))
                 last = {k: np.asarray(v).tolist() for k, v in metrics.items()}
                 last.update(env_steps=env_steps)
+            if run.train.save_state:
+                save_state(run_dir / STATE_FILE, carry, env_steps, round(now - start, 2))
             bar.update(env_steps - bar.n)
             ret = np.nanmean(metrics["episode_return"]) if np.any(np.isfinite(metrics["episode_return"])) else float("nan")
             bar.set_description("train")

@@ -134,3 +134,62 @@ def test_interrupt_keeps_rows_and_saves_checkpoint(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
     assert len(rows) == 1 and (tmp_path / "config.json").exists()
     assert (tmp_path / "checkpoint").exists()
+
+
+def _metric_rows(path):
+    drop = ("wall_time", "sps")
+    return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(open(path))]
+
+
+@pytest.mark.parametrize("seeds", [0, 2])
+def test_resume_after_interrupt_equals_an_unbroken_run(tmp_path, monkeypatch, seeds):
+    """A run stopped after its 2nd evaluation and resumed from state.npz writes the unbroken run's rows."""
+    run = resolve("toy_point", "sac", seed=3, overrides={
+        "train.total_steps": 400, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10,
+        "train.checkpoint": False, "train.save_state": True})
+    train.train(run, tmp_path / "whole", progress=False, seeds=seeds, log=lambda m: None)
+
+    real, calls = train.save_state, []
+
+    def save_then_interrupt(*a, **k):
+        real(*a, **k)
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "save_state", save_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(run, tmp_path / "parts", progress=False, seeds=seeds, log=lambda m: None)
+    monkeypatch.setattr(train, "save_state", real)
+    sub = [f"seed_{s}" for s in (3, 4)] if seeds else ["."]
+    assert all(len(_metric_rows(tmp_path / "parts" / d / "metrics.csv")) == 2 for d in sub)
+    logs = []
+    train.train(run, tmp_path / "parts", progress=False, seeds=seeds, log=logs.append, resume=True)
+    assert logs and "at env step 200" in logs[0]
+    for d in sub:
+        whole, parts = (_metric_rows(tmp_path / r / d / "metrics.csv") for r in ("whole", "parts"))
+        assert len(whole) == 4 and parts == whole
+
+
+def test_resume_errors(tmp_path, capsys):
+    from jaxrl_stack import cli
+
+    assert cli.main(["train", "--resume", str(tmp_path)]) == 2
+    assert "no config.json in" in capsys.readouterr().err
+    run = resolve("toy_point", "sac", seed=0, overrides={
+        "train.total_steps": 100, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10,
+        "train.checkpoint": False})
+    train.train(run, tmp_path, progress=False, log=lambda m: None)
+    assert cli.main(["train", "--resume", str(tmp_path), "--agent.lr", "1"]) == 2
+    assert "--resume takes every option from" in capsys.readouterr().err
+    assert cli.main(["train", "--resume", str(tmp_path)]) == 2
+    assert "no state.npz in" in capsys.readouterr().err.strip().splitlines()[-1]
+    # Through the command line: stopped by hand, resumed, and then nothing is left to resume.
+    args = ["--env", "toy_point", "--total-steps", "200", "--num-envs", "2", "--train.warmup_steps", "40",
+            "--train.eval_every", "100", "--train.eval_episodes", "2", "--agent.hidden", "16",
+            "--agent.batch_size", "16", "--train.save_state", "true", "--no-progress", "--train.checkpoint", "false"]
+    assert cli.main(["train", "--run-dir", str(tmp_path / "cli"), *args]) == 0
+    assert cli.main(["train", "--resume", str(tmp_path / "cli"), "--no-progress"]) == 2
+    assert "already finished (200 of 200 env steps)" in capsys.readouterr().err
