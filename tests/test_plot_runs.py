@@ -1,0 +1,48 @@
+"""experiments/plot_runs.py: run curves and published curves (mean and std over seeds) on one figure."""
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+import plot_runs  # noqa: E402
+
+
+def _write(path, header, rows):
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+def test_reference_mean_std_filter_and_figure(tmp_path):
+    ref = _write(tmp_path / "ref.csv", ["trial_id", "decoder_var", "OriginalEnvironmentSteps", "AverageReturnEvalPolicy"],
+                 [[0, 0.1, 0, 10], [1, 0.1, 0, 30], [0, 0.1, 100, 100], [1, 0.1, 100, 200], [0, 1.0, 100, 999]])
+    steps, mean, std, seeds = plot_runs.reference_curve(ref, {"decoder_var": "0.1"})
+    np.testing.assert_allclose(steps, [0, 100])
+    np.testing.assert_allclose(mean, [20, 150])
+    np.testing.assert_allclose(std, [10, 50])
+    assert seeds == 2
+    assert plot_runs.reference_curve(ref, {})[1][1] == pytest.approx((100 + 200 + 999) / 3)
+
+    run = tmp_path / "run"
+    run.mkdir()
+    _write(run / "metrics.csv", ["env_steps", "eval_return", "episode_return"], [[50, 5, 1], [100, ""], [150, 7, 2]])
+    steps, mean, std = plot_runs.run_curve(run)
+    np.testing.assert_allclose(steps, [50, 150])
+    assert std is None
+    out = tmp_path / "fig.png"
+    plot_runs.main([str(run), "--reference", f"{ref}:paper", "--where", "decoder_var=0.1", "--out", str(out)])
+    assert out.stat().st_size > 1000
+
+
+def test_sweep_summary_and_bad_reference(tmp_path):
+    _write(tmp_path / "summary.csv", ["env_steps", "eval_return_mean", "eval_return_std"], [[10, 3, 1], [20, 4, 2]])
+    steps, mean, std = plot_runs.run_curve(tmp_path)
+    np.testing.assert_allclose(std, [1, 2])
+    bad = _write(tmp_path / "bad.csv", ["x", "y"], [[1, 2]])
+    with pytest.raises(SystemExit, match="has none of the columns step"):
+        plot_runs.reference_curve(bad, {})
