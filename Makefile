@@ -18,7 +18,7 @@ ARGS ?=
 STEPS_FLAG := $(if $(STEPS),--total-steps $(STEPS),)
 RUN_DIR_FLAG := $(if $(RUN_DIR),--run-dir $(RUN_DIR),)
 
-.PHONY: install train sweep eval bench test lint clean
+.PHONY: install train resume sweep eval bench test lint clean
 
 install: $(STAMP)
 
@@ -30,6 +30,9 @@ $(STAMP): pyproject.toml
 
 train: $(STAMP)
 	$(BIN)/jaxrl-stack train --env $(ENV) --agent $(AGENT) --seed $(SEED) --preset $(PRESET) $(STEPS_FLAG) $(RUN_DIR_FLAG) $(ARGS)
+
+resume: $(STAMP)
+	$(BIN)/jaxrl-stack train --resume $(RUN_DIR) $(ARGS)
 
 sweep: $(STAMP)
 	$(BIN)/jaxrl-stack sweep --seeds $(SEEDS) --env $(ENV) --agent $(AGENT) --seed $(SEED) --preset $(PRESET) $(STEPS_FLAG) $(RUN_DIR_FLAG) $(ARGS)
