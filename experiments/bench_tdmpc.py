@@ -61,6 +61,11 @@ def worker(args, rest):
     if args.updates_per_step:
         overrides["train.updates_per_step"] = args.updates_per_step[0]
     run = resolve(args.env, "tdmpc", args.seed, overrides, profile=args.preset)
+    resume = args.resume and (Path(args.run_dir) / train.STATE_FILE).exists()
+    if resume:
+        from jaxrl_stack.config import from_json
+
+        run = from_json(json.load(open(Path(args.run_dir) / "config.json")))
     print(json.dumps(dict(device=jax.devices()[0].device_kind, config=run.to_json())), flush=True)
 
     def report_memory():
@@ -69,7 +74,8 @@ def worker(args, rest):
             time.sleep(5)
 
     threading.Thread(target=report_memory, daemon=True).start()
-    train.train(run, args.run_dir, progress=False, log=lambda m: print(json.dumps(dict(log=m)), flush=True))
+    train.train(run, args.run_dir, progress=False, log=lambda m: print(json.dumps(dict(log=m)), flush=True),
+                resume=resume)
     print(json.dumps(dict(peak_gpu_bytes=_peak_bytes(), done=True)), flush=True)
 
 
@@ -123,6 +129,9 @@ def main():
     p.add_argument("--preset", default="gpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out-dir", default=None, help="run folders (default: a temporary folder)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue each setting's run in --out-dir from its state.npz where it has one "
+                        "(runs save it with --train.save_state true), so one run can span several calls")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--run-dir", default=None, help=argparse.SUPPRESS)
     args, rest = p.parse_known_args()
@@ -138,7 +147,7 @@ def main():
         run_dir = out_dir / f"{args.env}-tdmpc-n{n}-k{k}"
         cmd = [sys.executable, __file__, "--worker", "--env", args.env, "--num-envs", str(n),
                "--updates-per-step", str(k), "--total-steps", str(args.total_steps), "--preset", args.preset,
-               "--seed", str(args.seed), "--run-dir", str(run_dir)] + rest
+               "--seed", str(args.seed), "--run-dir", str(run_dir)] + (["--resume"] if args.resume else []) + rest
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                                 env=dict(os.environ, PYTHONUNBUFFERED="1"))

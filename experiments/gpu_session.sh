@@ -27,9 +27,10 @@ fi
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
 export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0"  # several programs compile at once: no autotuning
 budget=${3:-540}
-tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP
-  ( timeout $((budget - 10)) python3 experiments/bench_tdmpc.py --num-envs $1 --updates-per-step $2 \
-      --budget-s $((budget - 40)) --total-steps 500000 2>&1 | grep '^{' > "$out/tdmpc_$1.jsonl" ) &
+tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
+  local n=$1 k=$2; shift 2
+  ( timeout $((budget - 10)) python3 experiments/bench_tdmpc.py --num-envs $n --updates-per-step $k \
+      --budget-s $((budget - 40)) --total-steps 500000 "$@" 2>&1 | grep '^{' > "$out/tdmpc_$n.jsonl" ) &
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
@@ -46,7 +47,9 @@ case $phase in
   # One run with the GPU to itself (time-slicing hurts the small, latency-bound kernels most):
   tdmpc_256) tdmpc 256 64 ;;
   tdmpc_16) tdmpc 16 4 ;;
-  tdmpc_1) tdmpc 1 1 ;;
+  # Saves its state after every evaluation into runs/gpu (kept on the machine between calls) and
+  # resumes from it: call this phase again while the machine is warm to continue the same run.
+  tdmpc_1) tdmpc 1 1 --out-dir runs/gpu --resume --train.save_state true ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
