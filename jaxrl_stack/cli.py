@@ -87,17 +87,20 @@ def main(argv=None):
         return 2
 
 
-def _resume(args, rest):
-    from jaxrl_stack.config import from_json
-
-    run_dir = Path(args.resume)
+def _saved_config(run_dir: Path, flag: str) -> dict:
+    """A run folder's config.json, or a one-line error naming the folder."""
     if not (run_dir / "config.json").exists():
-        raise ConfigError(f"no config.json in {run_dir}; --resume takes the folder of a training run")
+        raise ConfigError(f"no config.json in {run_dir}; {flag} takes the folder of a training run")
+    return json.load(open(run_dir / "config.json"))
+
+
+def _resume(args, rest):
+    run_dir = Path(args.resume)
+    cfg = _saved_config(run_dir, "--resume")
     given = rest + [f"--{k.replace('_', '-')}" for k in ("total_steps", "num_envs", "run_dir")
                     if getattr(args, k) is not None]
     if given:
         raise ConfigError(f"--resume takes every option from {run_dir / 'config.json'}; drop {' '.join(given)}")
-    cfg = json.load(open(run_dir / "config.json"))
     return from_json(cfg), run_dir, cfg.get("seeds") or 0
 
 
@@ -143,9 +146,7 @@ def _eval(args):
     from jaxrl_stack import agents, checkpoint, loop
 
     run_dir = Path(args.run_dir)
-    if not (run_dir / "config.json").exists():
-        raise ConfigError(f"no config.json in {run_dir}; pass the folder of a training run")
-    cfg = json.load(open(run_dir / "config.json"))
+    cfg = _saved_config(run_dir, "--run-dir")
     run = from_json(cfg)
     module, agent_config = agents.get(run.agent), run.agent_config
     env = envs.make(run.env, **run.env_options)

@@ -81,7 +81,7 @@ def load_state(path: Path, template):
     """Restores a carry saved by `save_state` into the structure of `template`; returns (carry, env_steps, wall)."""
     leaves, treedef = jax.tree.flatten(template)
     with np.load(path) as data:
-        saved = [data[f"leaf_{i}"] for i in range(len([k for k in data.files if k.startswith("leaf_")]))]
+        saved = [data[f"leaf_{i}"] for i in range(sum(k.startswith("leaf_") for k in data.files))]
         env_steps, wall = int(data["env_steps"]), float(data["wall_time"])
     if len(saved) != len(leaves):
         raise ConfigError(f"{path} holds {len(saved)} arrays but this run's state has {len(leaves)}; "
@@ -152,12 +152,13 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
     """
     run_dir = Path(run_dir)
     env, module, spec, program = build(run)  # raises ConfigError before anything is compiled or written
+    chunk_steps = program.steps_per_chunk * program.env_steps_per_iteration
+    total = program.num_chunks * chunk_steps
     if resume and not (run_dir / STATE_FILE).exists():
         raise ConfigError(f"no {STATE_FILE} in {run_dir} to resume from; runs save it with --train.save_state true")
     if resume:
         with np.load(run_dir / STATE_FILE) as saved:
             saved_steps = int(saved["env_steps"])
-        total = program.num_chunks * program.steps_per_chunk * program.env_steps_per_iteration
         if saved_steps >= total:
             raise ConfigError(f"the run in {run_dir} already finished ({saved_steps} of {total} env steps)")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -192,7 +193,7 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
     env_steps, wall0, first_chunk = 0, 0.0, 0
     if resume:
         carry, env_steps, wall0 = load_state(run_dir / STATE_FILE, carry)
-        first_chunk = env_steps // (program.steps_per_chunk * program.env_steps_per_iteration)
+        first_chunk = env_steps // chunk_steps
         for _ in range(first_chunk):  # the evaluation keys the earlier chunks used
             eval_key, _ = jax.random.split(eval_key)
         log(f"resuming {run_dir} at env step {env_steps}")
@@ -203,7 +204,6 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
         summary = MetricsWriter(run_dir / "summary.csv", ["env_steps", "wall_time", "sps", "eval_return_mean",
                                                           "eval_return_std", "episode_return_mean"], keep)
 
-    total = program.num_chunks * program.steps_per_chunk * program.env_steps_per_iteration
     bar = _progress(total, not progress)
     bar.update(env_steps)
     start = time.perf_counter() - wall0
