@@ -30,12 +30,12 @@ budget=${3:-540}
 tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
   ( timeout $((budget - 10)) python3 experiments/bench_tdmpc.py --num-envs $n --updates-per-step $k \
-      --budget-s $((budget - 40)) --total-steps 500000 "$@" 2>&1 | grep '^{' > "$out/tdmpc_$n.jsonl" ) &
+      --budget-s $((budget - 40)) --total-steps 500000 "$@" 2>&1 | tee "$out/tdmpc_$n.log" | grep '^{' > "$out/tdmpc_$n.jsonl" ) &
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
   ( timeout $((budget - 10)) python3 experiments/bench_slac.py --env $env "$@" --budget-s $((budget - 30)) \
-      --pretrain-steps 10000 --total-steps 500000 2>&1 | grep '^{' | cut -c1-1500 > "$out/slac_$name.jsonl" ) &
+      --pretrain-steps 10000 --total-steps 500000 2>&1 | tee "$out/slac_$name.log" | grep '^{' | cut -c1-1500 > "$out/slac_$name.jsonl" ) &
 }
 case $phase in
   learning_a)  # SAC 1M env steps at 16 envs, TD-MPC at 16 and 256 envs
