@@ -24,8 +24,11 @@ if [ "$phase" = throughput ]; then
   run 90 tdmpc python3 experiments/bench_loop.py --env cheetah_run --agent tdmpc --preset gpu --steps 10 --num-envs 256
   exit 0
 fi
-export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
-export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0"  # several programs compile at once: no autotuning
+if [ "$phase" = learning_a ] || [ "$phase" = learning_b ]; then
+  # Several programs share the GPU and compile at once: a slice of memory each, no autotuning.
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
+  export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0"
+fi
 budget=${3:-540}
 tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
