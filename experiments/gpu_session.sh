@@ -61,4 +61,4 @@ esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
 cp /tmp/sac16/metrics.csv "$out/sac16_metrics.csv" 2>/dev/null && tail -n 5 /tmp/sac16.log
-tail -n 3 "$out"/*.jsonl; tail -n 3 "$out/sac16_metrics.csv" 2>/dev/null
+tail -n 3 "$out"/*.jsonl; tail -n 3 "$out/sac16_metrics.csv" 2>/dev/null || true
