@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# GPU measurements in two calls of under 10 minutes each.
-# Usage: bash experiments/gpu_session.sh OUT_DIR camera|throughput|learning_a|learning_b [BUDGET_S]
+# GPU measurements, one phase per call of under 10 minutes.
+# Usage: bash experiments/gpu_session.sh OUT_DIR PHASE [BUDGET_S]
 #   camera:     pixel-observation rates (bench_camera.py)
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
-#   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs alone
-#   The learning runs of a phase share the one GPU (each process gets a slice of its memory),
-#   so their wall-clock times are those of a shared GPU.
+#     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
+#     memory), so their wall-clock times are those of a shared GPU.
+#   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs with the GPU to itself.
+#   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call.
+#   Each run writes its JSON lines and its full log to OUT_DIR.
 set -u
 out=${1:-/tmp/gpu_out}
 phase=${2:-throughput}
