@@ -8,6 +8,8 @@
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
 #     memory), so their wall-clock times are those of a shared GPU.
 #   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs with the GPU to itself.
+#   tdmpc_1 and slac_cheetah_resume save their state into runs/gpu and resume from it when called
+#   again while the machine is still warm, so one run spans several calls.
 #   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call.
 #   Each run writes its JSON lines and its full log to OUT_DIR.
 set -u
@@ -34,7 +36,7 @@ fi
 budget=${3:-540}
 tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
-  ( timeout $((budget - 10)) python3 experiments/bench_tdmpc.py --num-envs $n --updates-per-step $k \
+  ( timeout $((budget - 10)) python3 experiments/bench_learning.py --num-envs $n --updates-per-step $k \
       --budget-s $((budget - 40)) --total-steps 500000 "$@" 2>&1 | tee "$out/tdmpc_$n.log" | grep '^{' > "$out/tdmpc_$n.jsonl" ) &
 }
 slac() {  # slac ENV NAME [overrides]
@@ -56,9 +58,15 @@ case $phase in
   # resumes from it: call this phase again while the machine is warm to continue the same run.
   tdmpc_1) tdmpc 1 1 --out-dir runs/gpu --resume --train.save_state true ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
+  # SLAC on cheetah_run_pixels towards 500k env steps across calls, saved and resumed like tdmpc_1.
+  slac_cheetah_resume)
+    ( timeout $((budget - 10)) python3 experiments/bench_learning.py --agent slac --env cheetah_run_pixels \
+        --num-envs 8 --budget-s $((budget - 40)) --total-steps 500000 --agent.pretrain_steps 10000 \
+        --out-dir runs/gpu --resume --train.save_state true 2>&1 | tee "$out/slac_cheetah_resume.log" \
+        | grep '^{' > "$out/slac_cheetah_resume.jsonl" ) & ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
-       "slac_cheetah, slac_stack"; exit 2 ;;
+       "slac_cheetah, slac_cheetah_resume, slac_stack"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait

@@ -1,8 +1,9 @@
-"""TD-MPC on cheetah_run with 1, 16 and 256 envs, through the regular training function.
+"""Learning runs under a wall-clock budget through the regular training function (TD-MPC by default).
 
-Each setting runs `jaxrl_stack.train.train` (gpu preset unless --preset says otherwise) in its
-own process under a wall-clock budget; the run's metrics.csv is flushed every evaluation, so a
-run stopped at its budget still reports what it reached. One JSON line per setting:
+Each setting (a number of envs) runs `jaxrl_stack.train.train` (gpu preset unless --preset says
+otherwise) in its own process under a wall-clock budget; the run's metrics.csv is flushed every
+evaluation, so a run stopped at its budget still reports what it reached. With --out-dir, --resume
+and --train.save_state true, a run continues where the last call stopped. One JSON line per setting:
 
     env_steps       environment steps reached (agent steps x action repeat, over all envs)
     env_steps_per_s steady training rate (median over evaluation intervals after the first,
@@ -11,11 +12,13 @@ run stopped at its budget still reports what it reached. One JSON line per setti
                     steps (null if not reached), with the env steps it was taken at
     peak_gpu_bytes  jax.devices()[0].memory_stats()["peak_bytes_in_use"] (null where unavailable)
 
-    python experiments/bench_tdmpc.py --num-envs 1 16 256 --updates-per-step 1 4 64 --budget-s 180 150 180
+    python experiments/bench_learning.py --num-envs 1 16 256 --updates-per-step 1 4 64 --budget-s 180 150 180
+    python experiments/bench_learning.py --agent slac --env cheetah_run_pixels --num-envs 8 --budget-s 550 \
+        --out-dir runs/gpu --resume --train.save_state true
 
-Updates per vectorised step default to a replay ratio of 1 update per agent step for one env
-(the TD-MPC v1 schedule) and 1 per 4 agent steps for 16 and 256 envs. Extra --agent.NAME /
---train.NAME options go to every setting.
+For TD-MPC, updates per vectorised step default to a replay ratio of 1 update per agent step for
+one env (the TD-MPC v1 schedule) and 1 per 4 agent steps for 16 and 256 envs; other agents keep
+their preset's value. Extra --agent.NAME / --env.NAME / --train.NAME options go to every setting.
 """
 from __future__ import annotations
 
@@ -58,9 +61,9 @@ def worker(args, rest):
     overrides = _split_overrides(rest)
     overrides.update({"train.num_envs": args.num_envs[0], "train.total_steps": args.total_steps,
                       "train.checkpoint": False})
-    if args.updates_per_step:
+    if args.updates_per_step and args.updates_per_step[0] > 0:  # 0: the preset's value
         overrides["train.updates_per_step"] = args.updates_per_step[0]
-    run = resolve(args.env, "tdmpc", args.seed, overrides, profile=args.preset)
+    run = resolve(args.env, args.agent, args.seed, overrides, profile=args.preset)
     resume = args.resume and (Path(args.run_dir) / train.STATE_FILE).exists()
     if resume:
         from jaxrl_stack.config import from_json
@@ -86,7 +89,7 @@ def _at(rows, steps):
     return None, None
 
 
-def summarise(env, num_envs, updates, run_dir, lines, timed_out, wall):
+def summarise(env, agent, num_envs, updates, run_dir, lines, timed_out, wall):
     path = Path(run_dir) / "metrics.csv"
     rows = list(csv.DictReader(open(path))) if path.exists() else []
     info = {}
@@ -105,7 +108,7 @@ def summarise(env, num_envs, updates, run_dir, lines, timed_out, wall):
     e500, s500 = _at(rows, 500_000)
     train_cfg = info.get("config", {}).get("train", {})
     return dict(
-        env=env, agent="tdmpc", device=info.get("device"), num_envs=num_envs,
+        env=env, agent=agent, device=info.get("device"), num_envs=num_envs,
         updates_per_step=train_cfg.get("updates_per_step", updates), batch_size=info.get("config", {}).get(
             "agent_config", {}).get("batch_size"),
         env_steps=int(float(rows[-1]["env_steps"])) if rows else 0,
@@ -120,9 +123,11 @@ def summarise(env, num_envs, updates, run_dir, lines, timed_out, wall):
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--env", default="cheetah_run")
+    p.add_argument("--agent", default="tdmpc")
     p.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 256])
     p.add_argument("--updates-per-step", type=int, nargs="+", default=None,
-                   help="one per --num-envs value (default: 1 for 1 env, 4 for 16, 64 for 256)")
+                   help="one per --num-envs value (TD-MPC default: 1 for 1 env, 4 for 16, 64 for 256; "
+                        "other agents: their preset's value)")
     p.add_argument("--budget-s", type=float, nargs="+", default=[180.0],
                    help="wall-clock seconds per setting (one value, or one per --num-envs value)")
     p.add_argument("--total-steps", type=int, default=500_000, help="environment steps per setting")
@@ -138,14 +143,19 @@ def main():
     if args.worker:
         return worker(args, rest)
 
-    out_dir = Path(args.out_dir or tempfile.mkdtemp(prefix="bench_tdmpc_"))
+    out_dir = Path(args.out_dir or tempfile.mkdtemp(prefix="bench_learning_"))
     budgets = args.budget_s * len(args.num_envs) if len(args.budget_s) == 1 else args.budget_s
-    updates = args.updates_per_step or [DEFAULT_UPDATES.get(n, max(1, n // 4)) for n in args.num_envs]
+    if args.updates_per_step:
+        updates = args.updates_per_step
+    elif args.agent == "tdmpc":
+        updates = [DEFAULT_UPDATES.get(n, max(1, n // 4)) for n in args.num_envs]
+    else:
+        updates = [0] * len(args.num_envs)  # 0: the preset's value
     if len(budgets) != len(args.num_envs) or len(updates) != len(args.num_envs):
         p.error("--budget-s and --updates-per-step take one value or one per --num-envs value")
     for n, k, budget in zip(args.num_envs, updates, budgets):
-        run_dir = out_dir / f"{args.env}-tdmpc-n{n}-k{k}"
-        cmd = [sys.executable, __file__, "--worker", "--env", args.env, "--num-envs", str(n),
+        run_dir = out_dir / (f"{args.env}-{args.agent}-n{n}" + (f"-k{k}" if k else ""))
+        cmd = [sys.executable, __file__, "--worker", "--env", args.env, "--agent", args.agent, "--num-envs", str(n),
                "--updates-per-step", str(k), "--total-steps", str(args.total_steps), "--preset", args.preset,
                "--seed", str(args.seed), "--run-dir", str(run_dir)] + (["--resume"] if args.resume else []) + rest
         start = time.perf_counter()
@@ -162,7 +172,7 @@ def main():
             proc.wait()
             timed_out = True
         reader.join(timeout=5)
-        row = summarise(args.env, n, k, run_dir, lines, timed_out, time.perf_counter() - start)
+        row = summarise(args.env, args.agent, n, k, run_dir, lines, timed_out, time.perf_counter() - start)
         if proc.returncode not in (0, None) and not timed_out:
             row["error"] = "".join(lines[-20:])[-2000:]
         print(json.dumps(row), flush=True)
