@@ -55,20 +55,19 @@ def worker(args, rest):
     import jax
 
     from jaxrl_stack import train
-    from jaxrl_stack.cli import _split_overrides
-    from jaxrl_stack.config import resolve
+    from jaxrl_stack.cli import _saved_config, _split_overrides
+    from jaxrl_stack.config import from_json, resolve
 
-    overrides = _split_overrides(rest)
-    overrides.update({"train.num_envs": args.num_envs[0], "train.total_steps": args.total_steps,
-                      "train.checkpoint": False})
-    if args.updates_per_step and args.updates_per_step[0] > 0:  # 0: the preset's value
-        overrides["train.updates_per_step"] = args.updates_per_step[0]
-    run = resolve(args.env, args.agent, args.seed, overrides, profile=args.preset)
     resume = args.resume and (Path(args.run_dir) / train.STATE_FILE).exists()
-    if resume:
-        from jaxrl_stack.config import from_json
-
-        run = from_json(json.load(open(Path(args.run_dir) / "config.json")))
+    if resume:  # the saved run's own configuration
+        run = from_json(_saved_config(Path(args.run_dir), "--resume"))
+    else:
+        overrides = _split_overrides(rest)
+        overrides.update({"train.num_envs": args.num_envs[0], "train.total_steps": args.total_steps,
+                          "train.checkpoint": False})
+        if args.updates_per_step:
+            overrides["train.updates_per_step"] = args.updates_per_step[0]
+        run = resolve(args.env, args.agent, args.seed, overrides, profile=args.preset)
     print(json.dumps(dict(device=jax.devices()[0].device_kind, config=run.to_json())), flush=True)
 
     def report_memory():
@@ -150,14 +149,15 @@ def main():
     elif args.agent == "tdmpc":
         updates = [DEFAULT_UPDATES.get(n, max(1, n // 4)) for n in args.num_envs]
     else:
-        updates = [0] * len(args.num_envs)  # 0: the preset's value
+        updates = [None] * len(args.num_envs)  # the preset's value
     if len(budgets) != len(args.num_envs) or len(updates) != len(args.num_envs):
         p.error("--budget-s and --updates-per-step take one value or one per --num-envs value")
     for n, k, budget in zip(args.num_envs, updates, budgets):
         run_dir = out_dir / (f"{args.env}-{args.agent}-n{n}" + (f"-k{k}" if k else ""))
         cmd = [sys.executable, __file__, "--worker", "--env", args.env, "--agent", args.agent, "--num-envs", str(n),
-               "--updates-per-step", str(k), "--total-steps", str(args.total_steps), "--preset", args.preset,
-               "--seed", str(args.seed), "--run-dir", str(run_dir)] + (["--resume"] if args.resume else []) + rest
+               "--total-steps", str(args.total_steps), "--preset", args.preset, "--seed", str(args.seed),
+               "--run-dir", str(run_dir)] + (["--updates-per-step", str(k)] if k else []) + \
+              (["--resume"] if args.resume else []) + rest
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                                 env=dict(os.environ, PYTHONUNBUFFERED="1"))

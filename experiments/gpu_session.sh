@@ -34,10 +34,14 @@ if [ "$phase" = learning_a ] || [ "$phase" = learning_b ]; then
   export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0"
 fi
 budget=${3:-540}
+learn() {  # learn NAME [bench_learning.py options]: one run towards 500k env steps, in the background
+  local name=$1; shift
+  ( timeout $((budget - 10)) python3 experiments/bench_learning.py --budget-s $((budget - 40)) --total-steps 500000 \
+      "$@" 2>&1 | tee "$out/$name.log" | grep '^{' > "$out/$name.jsonl" ) &
+}
 tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
-  ( timeout $((budget - 10)) python3 experiments/bench_learning.py --num-envs $n --updates-per-step $k \
-      --budget-s $((budget - 40)) --total-steps 500000 "$@" 2>&1 | tee "$out/tdmpc_$n.log" | grep '^{' > "$out/tdmpc_$n.jsonl" ) &
+  learn tdmpc_$n --num-envs $n --updates-per-step $k "$@"
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
@@ -59,11 +63,8 @@ case $phase in
   tdmpc_1) tdmpc 1 1 --out-dir runs/gpu --resume --train.save_state true ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC on cheetah_run_pixels towards 500k env steps across calls, saved and resumed like tdmpc_1.
-  slac_cheetah_resume)
-    ( timeout $((budget - 10)) python3 experiments/bench_learning.py --agent slac --env cheetah_run_pixels \
-        --num-envs 8 --budget-s $((budget - 40)) --total-steps 500000 --agent.pretrain_steps 10000 \
-        --out-dir runs/gpu --resume --train.save_state true 2>&1 | tee "$out/slac_cheetah_resume.log" \
-        | grep '^{' > "$out/slac_cheetah_resume.jsonl" ) & ;;
+  slac_cheetah_resume) learn slac_cheetah_resume --agent slac --env cheetah_run_pixels --num-envs 8 \
+      --agent.pretrain_steps 10000 --out-dir runs/gpu --resume --train.save_state true ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_stack"; exit 2 ;;
