@@ -8,8 +8,11 @@
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
 #     memory), so their wall-clock times are those of a shared GPU.
 #   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs with the GPU to itself.
-#   tdmpc_1 and slac_cheetah_resume save their state into runs/gpu and resume from it when called
-#   again while the machine is still warm, so one run spans several calls.
+#   shared_small: TD-MPC at 1 and 16 envs and SLAC on stack_pixels triplet 1 sharing the GPU, plus
+#     the 256-env TD-MPC run until it has finished.
+#   The TD-MPC phases, slac_cheetah_resume and shared_small save their state into runs/gpu and resume
+#   from it when called again while the machine is still warm, so one run spans several calls; the
+#   XLA compilation cache in runs/gpu spares the later calls most of the compile time.
 #   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call.
 #   Each run writes its JSON lines and its full log to OUT_DIR.
 set -u
@@ -28,20 +31,23 @@ if [ "$phase" = throughput ]; then
   run 90 tdmpc python3 experiments/bench_loop.py --env cheetah_run --agent tdmpc --preset gpu --steps 10 --num-envs 256
   exit 0
 fi
-if [ "$phase" = learning_a ] || [ "$phase" = learning_b ]; then
+if [ "$phase" = learning_a ] || [ "$phase" = learning_b ] || [ "$phase" = shared_small ]; then
   # Several programs share the GPU and compile at once: a slice of memory each, no autotuning.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
   export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0"
 fi
 budget=${3:-540}
+mkdir -p runs/gpu
+export JAX_COMPILATION_CACHE_DIR=$PWD/runs/gpu/xla_cache
 learn() {  # learn NAME [bench_learning.py options]: one run towards 500k env steps, in the background
   local name=$1; shift
   ( timeout $((budget - 10)) python3 experiments/bench_learning.py --budget-s $((budget - 40)) --total-steps 500000 \
       "$@" 2>&1 | tee "$out/$name.log" | grep '^{' > "$out/$name.jsonl" ) &
 }
-tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
+tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]: resumes its run in runs/gpu where there is one
   local n=$1 k=$2; shift 2
-  learn tdmpc_$n --num-envs $n --updates-per-step $k "$@"
+  if [ -e runs/gpu/cheetah_run-tdmpc-n$n-k$k/final.json ]; then echo "tdmpc_$n: finished earlier"; return; fi
+  learn tdmpc_$n --num-envs $n --updates-per-step $k --out-dir runs/gpu --resume --train.save_state true "$@"
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
@@ -58,18 +64,21 @@ case $phase in
   # One run with the GPU to itself (time-slicing hurts the small, latency-bound kernels most):
   tdmpc_256) tdmpc 256 64 ;;
   tdmpc_16) tdmpc 16 4 ;;
-  # Saves its state after every evaluation into runs/gpu (kept on the machine between calls) and
-  # resumes from it: call this phase again while the machine is warm to continue the same run.
-  tdmpc_1) tdmpc 1 1 --out-dir runs/gpu --resume --train.save_state true ;;
+  tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC on cheetah_run_pixels towards 500k env steps across calls, saved and resumed like tdmpc_1.
   slac_cheetah_resume) learn slac_cheetah_resume --agent slac --env cheetah_run_pixels --num-envs 8 \
       --agent.pretrain_steps 10000 --out-dir runs/gpu --resume --train.save_state true ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
+  shared_small)
+    tdmpc 256 64; tdmpc 16 4; tdmpc 1 1
+    learn slac_stack_resume --agent slac --env stack_pixels --env.triplet 1 --num-envs 8 \
+      --agent.pretrain_steps 10000 --out-dir runs/gpu --resume --train.save_state true ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_stack"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
 cp /tmp/sac16/metrics.csv "$out/sac16_metrics.csv" 2>/dev/null && tail -n 5 /tmp/sac16.log
+for d in runs/gpu/*/; do [ -e "$d/metrics.csv" ] && cp "$d/metrics.csv" "$out/$(basename "$d").csv"; done
 tail -n 3 "$out"/*.jsonl; tail -n 3 "$out/sac16_metrics.csv" 2>/dev/null || true
