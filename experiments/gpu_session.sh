@@ -14,7 +14,7 @@
 #   from it when called again while the machine is still warm, so one run spans several calls; the
 #   XLA compilation cache in runs/gpu spares the later calls most of the compile time.
 #   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call.
-#   Each run writes its JSON lines and its full log to OUT_DIR.
+#   Each run writes its JSON lines to OUT_DIR; its full log and metrics.csv end up in OUT_DIR/logs_PHASE.tgz.
 set -u
 out=${1:-/tmp/gpu_out}
 phase=${2:-throughput}
@@ -81,4 +81,8 @@ sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
 cp /tmp/sac16/metrics.csv "$out/sac16_metrics.csv" 2>/dev/null && tail -n 5 /tmp/sac16.log
 for d in runs/gpu/*/; do [ -e "$d/metrics.csv" ] && cp "$d/metrics.csv" "$out/$(basename "$d").csv"; done
-tail -n 3 "$out"/*.jsonl; tail -n 3 "$out/sac16_metrics.csv" 2>/dev/null || true
+tail -n 3 "$out"/*.jsonl; tail -n 3 "$out/sac16_metrics.csv" 2>/dev/null
+# At most 8 files come back from a call: the logs and metrics go into one archive.
+logs=$(cd "$out" && ls *.log *.csv 2>/dev/null)
+[ -n "$logs" ] && (cd "$out" && tar -czf "logs_$phase.tgz" $logs && rm -f $logs)
+true
