@@ -75,7 +75,7 @@ case $phase in
     learn slac_stack_resume --agent slac --env stack_pixels --env.triplet 1 --num-envs 8 \
       --agent.pretrain_steps 10000 --out-dir runs/gpu --resume --train.save_state true ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
-       "slac_cheetah, slac_cheetah_resume, slac_stack"; exit 2 ;;
+       "slac_cheetah, slac_cheetah_resume, slac_stack, shared_small"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
