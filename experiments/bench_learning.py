@@ -135,7 +135,8 @@ def main():
     p.add_argument("--out-dir", default=None, help="run folders (default: a temporary folder)")
     p.add_argument("--resume", action="store_true",
                    help="continue each setting's run in --out-dir from its state.npz where it has one "
-                        "(runs save it with --train.save_state true), so one run can span several calls")
+                        "(runs save it with --train.save_state true), so one run can span several calls; "
+                        "a run that has finished is reported without running again")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--run-dir", default=None, help=argparse.SUPPRESS)
     args, rest = p.parse_known_args()
@@ -158,6 +159,9 @@ def main():
                "--total-steps", str(args.total_steps), "--preset", args.preset, "--seed", str(args.seed),
                "--run-dir", str(run_dir)] + (["--updates-per-step", str(k)] if k else []) + \
               (["--resume"] if args.resume else []) + rest
+        if args.resume and (run_dir / "final.json").exists():  # finished in an earlier call: report it as it stands
+            print(json.dumps(dict(summarise(args.env, args.agent, n, k, run_dir, [], False, 0.0), finished=True)))
+            continue
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                                 env=dict(os.environ, PYTHONUNBUFFERED="1"))

@@ -39,15 +39,19 @@ fi
 budget=${3:-540}
 mkdir -p runs/gpu
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/gpu/xla_cache
-learn() {  # learn NAME [bench_learning.py options]: one run towards 500k env steps, in the background
+learn() {  # learn NAME [bench_learning.py options]: one run towards 500k env steps, in the background,
+           # saved into runs/gpu and resumed from there
   local name=$1; shift
   ( timeout $((budget - 10)) python3 experiments/bench_learning.py --budget-s $((budget - 40)) --total-steps 500000 \
-      "$@" 2>&1 | tee "$out/$name.log" | grep '^{' > "$out/$name.jsonl" ) &
+      --out-dir runs/gpu --resume --train.save_state true "$@" 2>&1 | tee "$out/$name.log" | grep '^{' > "$out/$name.jsonl" ) &
 }
-tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]: resumes its run in runs/gpu where there is one
+tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
-  if [ -e runs/gpu/cheetah_run-tdmpc-n$n-k$k/final.json ]; then echo "tdmpc_$n: finished earlier"; return; fi
-  learn tdmpc_$n --num-envs $n --updates-per-step $k --out-dir runs/gpu --resume --train.save_state true "$@"
+  learn tdmpc_$n --num-envs $n --updates-per-step $k "$@"
+}
+slac_resumable() {  # slac_resumable NAME ENV [options]: 8 envs, 10k pre-training steps
+  local name=$1 env=$2; shift 2
+  learn $name --agent slac --env $env --num-envs 8 --agent.pretrain_steps 10000 "$@"
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
@@ -67,13 +71,10 @@ case $phase in
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC on cheetah_run_pixels towards 500k env steps across calls, saved and resumed like tdmpc_1.
-  slac_cheetah_resume) learn slac_cheetah_resume --agent slac --env cheetah_run_pixels --num-envs 8 \
-      --agent.pretrain_steps 10000 --out-dir runs/gpu --resume --train.save_state true ;;
+  slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
   shared_small)
-    tdmpc 256 64; tdmpc 16 4; tdmpc 1 1
-    learn slac_stack_resume --agent slac --env stack_pixels --env.triplet 1 --num-envs 8 \
-      --agent.pretrain_steps 10000 --out-dir runs/gpu --resume --train.save_state true ;;
+    tdmpc 256 64; tdmpc 16 4; tdmpc 1 1; slac_resumable slac_stack_resume stack_pixels --env.triplet 1 ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_stack, shared_small"; exit 2 ;;
 esac
