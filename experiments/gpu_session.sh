@@ -8,9 +8,10 @@
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
 #     memory), so their wall-clock times are those of a shared GPU.
 #   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs with the GPU to itself.
-#   shared_small: TD-MPC at 1 and 16 envs and SLAC on stack_pixels triplet 1 sharing the GPU, plus
-#     the 256-env TD-MPC run until it has finished.
-#   The TD-MPC phases, slac_cheetah_resume and shared_small save their state into runs/gpu and resume
+#   shared_small: TD-MPC at 256 and 16 envs sharing the GPU. The 1-env TD-MPC run and SLAC do not
+#     reach their first evaluation in a call on a GPU shared four ways, so they run alone
+#     (tdmpc_1, slac_stack_resume).
+#   The TD-MPC phases, the *_resume phases and shared_small save their state into runs/gpu and resume
 #   from it when called again while the machine is still warm, so one run spans several calls; the
 #   XLA compilation cache in runs/gpu spares the later calls most of the compile time.
 #   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call.
@@ -73,10 +74,10 @@ case $phase in
   # SLAC on cheetah_run_pixels towards 500k env steps across calls, saved and resumed like tdmpc_1.
   slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
-  shared_small)
-    tdmpc 256 64; tdmpc 16 4; tdmpc 1 1; slac_resumable slac_stack_resume stack_pixels --env.triplet 1 ;;
+  slac_stack_resume) slac_resumable slac_stack_resume stack_pixels --env.triplet 1 ;;
+  shared_small) tdmpc 256 64; tdmpc 16 4 ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
-       "slac_cheetah, slac_cheetah_resume, slac_stack, shared_small"; exit 2 ;;
+       "slac_cheetah, slac_cheetah_resume, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
