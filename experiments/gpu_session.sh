@@ -7,7 +7,9 @@
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
 #     memory), so their wall-clock times are those of a shared GPU.
-#   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack: one of those runs with the GPU to itself.
+#   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack, slac_cheetah_resume, slac_stack_resume:
+#     one of those runs with the GPU to itself (the *_resume ones through bench_learning.py --agent slac,
+#     the other two SLAC ones through bench_slac.py, which also times compile and pre-training).
 #   shared_small: TD-MPC at 256 and 16 envs sharing the GPU. The 1-env TD-MPC run and SLAC do not
 #     reach their first evaluation in a call on a GPU shared four ways, so they run alone
 #     (tdmpc_1, slac_stack_resume).
@@ -71,7 +73,7 @@ case $phase in
   tdmpc_16) tdmpc 16 4 ;;
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
-  # SLAC on cheetah_run_pixels towards 500k env steps across calls, saved and resumed like tdmpc_1.
+  # SLAC towards 500k env steps across calls, saved and resumed like tdmpc_1.
   slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels ;;
   slac_stack) slac stack_pixels stack --env.triplet 1 ;;
   slac_stack_resume) slac_resumable slac_stack_resume stack_pixels --env.triplet 1 ;;
