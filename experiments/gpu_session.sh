@@ -16,7 +16,8 @@
 #   The TD-MPC phases, the *_resume phases and shared_small save their state into runs/gpu and resume
 #   from it when called again while the machine is still warm, so one run spans several calls; the
 #   XLA compilation cache in runs/gpu spares the later calls most of the compile time.
-#   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call.
+#   SLAC runs pre-train the model for 10k steps (the official setting is 100k) to fit one call;
+#   the stack_pixels ones evaluate every 5k env steps (action repeat 1) to give a curve within one call.
 #   Each run writes its JSON lines to OUT_DIR; its full log and metrics.csv end up in OUT_DIR/logs_PHASE.tgz.
 set -u
 out=${1:-/tmp/gpu_out}
@@ -75,8 +76,8 @@ case $phase in
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC towards 500k env steps across calls, saved and resumed like tdmpc_1.
   slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels ;;
-  slac_stack) slac stack_pixels stack --env.triplet 1 ;;
-  slac_stack_resume) slac_resumable slac_stack_resume stack_pixels --env.triplet 1 ;;
+  slac_stack) slac stack_pixels stack --env.triplet 1 --train.eval_every 5000 ;;
+  slac_stack_resume) slac_resumable slac_stack_resume stack_pixels --env.triplet 1 --train.eval_every 5000 ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;
   *) echo "unknown phase $phase: camera, throughput, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
