@@ -67,6 +67,7 @@ slac() {  # slac ENV NAME [overrides]
   ( timeout $((budget - 10)) python3 experiments/bench_slac.py --env $env "$@" --budget-s $((budget - 30)) \
       --pretrain-steps 10000 --total-steps 500000 2>&1 | tee "$out/slac_$name.log" | grep '^{' | cut -c1-1500 > "$out/slac_$name.jsonl" ) &
 }
+stack_curve=(--env.triplet 1 --train.eval_every 5000)  # the stack_pixels SLAC runs: triplet 1, a curve within one call
 case $phase in
   learning_a)  # SAC 1M env steps at 16 envs, TD-MPC at 16 and 256 envs
     ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli train --env cheetah_run --agent sac --preset gpu --num-envs 16 \
@@ -81,8 +82,8 @@ case $phase in
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC towards 500k env steps across calls, saved and resumed like tdmpc_1.
   slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels ;;
-  slac_stack) slac stack_pixels stack --env.triplet 1 --train.eval_every 5000 ;;
-  slac_stack_resume) slac_resumable slac_stack_resume stack_pixels --env.triplet 1 --train.eval_every 5000 ;;
+  slac_stack) slac stack_pixels stack "${stack_curve[@]}" ;;
+  slac_stack_resume) slac_resumable slac_stack_resume stack_pixels "${stack_curve[@]}" ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;
   *) echo "unknown phase $phase: camera, throughput, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
