@@ -4,8 +4,9 @@
         --reference path/to/tdmpc_v1_dmc/cheetah-run.csv:"TD-MPC (paper)" \
         --reference path/to/slac_dmc/dm_control_cheetah_run_slac.csv:"SLAC (paper)" --where decoder_var=0.1
 
-A run is a run folder (its metrics.csv, or summary.csv for a sweep: mean and std over seeds) or a
-metrics.csv itself. A reference is a CSV of returns at environment steps with one row per seed and
+A run is a run folder (its metrics.csv, or summary.csv for a sweep: mean and std over seeds), a
+metrics.csv itself, or the JSON lines of a benchmark (`bench_slac.py`: the lines with `env_steps`
+and `eval_return`). A reference is a CSV of returns at environment steps with one row per seed and
 step; its columns are recognised by name (step: `step` or `OriginalEnvironmentSteps`; return:
 `return`, `reward` or `AverageReturnEvalPolicy`), and it is drawn as the mean over seeds with a
 band of one standard deviation. `--where COLUMN=VALUE` keeps only the reference rows that match.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -38,6 +40,12 @@ def run_curve(path: Path):
         path = path / "summary.csv" if (path / "summary.csv").exists() else path / "metrics.csv"
     if not path.exists():
         raise SystemExit(f"error: no metrics.csv or summary.csv at {path.parent}")
+    if path.suffix == ".jsonl":
+        lines = [json.loads(line) for line in open(path) if line.startswith("{")]
+        lines = [r for r in lines if r.get("eval_return") is not None and "env_steps" in r]
+        if not lines:
+            raise SystemExit(f"error: no JSON line of {path} has env_steps and eval_return")
+        return (np.array([float(r["env_steps"]) for r in lines]), np.array([float(r["eval_return"]) for r in lines]), None)
     rows = list(csv.DictReader(open(path)))
     mean_col = "eval_return_mean" if rows and "eval_return_mean" in rows[0] else "eval_return"
     rows = [r for r in rows if r.get(mean_col)]

@@ -43,6 +43,15 @@ def test_sweep_summary_and_bad_reference(tmp_path):
     _write(tmp_path / "summary.csv", ["env_steps", "eval_return_mean", "eval_return_std"], [[10, 3, 1], [20, 4, 2]])
     steps, mean, std = plot_runs.run_curve(tmp_path)
     np.testing.assert_allclose(std, [1, 2])
+    lines = tmp_path / "bench.jsonl"
+    lines.write_text('{"phase": "setup", "compile_s": 1}\n{"env_steps": 5, "eval_return": 0.5}\nnoise\n'
+                     '{"env_steps": 9, "eval_return": 2.0}\n{"phase": "summary", "env_steps": 9}\n')
+    steps, mean, std = plot_runs.run_curve(lines)
+    np.testing.assert_allclose(steps, [5, 9])
+    np.testing.assert_allclose(mean, [0.5, 2.0])
+    lines.write_text('{"phase": "setup"}\n')
+    with pytest.raises(SystemExit, match="no JSON line"):
+        plot_runs.run_curve(lines)
     bad = _write(tmp_path / "bad.csv", ["x", "y"], [[1, 2]])
     with pytest.raises(SystemExit, match="has none of the columns step"):
         plot_runs.reference_curve(bad, {})
