@@ -3,9 +3,13 @@
 Each setting (a number of envs) runs `jaxrl_stack.train.train` (gpu preset unless --preset says
 otherwise) in its own process under a wall-clock budget; the run's metrics.csv is flushed every
 evaluation, so a run stopped at its budget still reports what it reached. With --out-dir, --resume
-and --train.save_state true, a run continues where the last call stopped. One JSON line per setting:
+and --train.save_state true, a run continues where the last call stopped: it stops itself at the
+last evaluation whose next chunk would pass the budget, and saves its state there (with
+--train.save_state_every 0, only there). One JSON line per setting:
 
     env_steps       environment steps reached (agent steps x action repeat, over all envs)
+    timed_out, finished   killed at the budget (the fallback when the run does not stop itself);
+                    reached total_steps
     env_steps_per_s steady training rate (median over evaluation intervals after the first,
                     evaluation time included); first_chunk_s is the first interval (compile included)
     eval_100k, eval_500k   evaluation return at the first evaluation at or after that many env
@@ -38,6 +42,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 DEFAULT_UPDATES = {1: 1, 16: 4, 256: 64}
+STOP_MARGIN_S = 15.0  # seconds of a setting's budget kept for the final save and the process's exit
 
 
 def _peak_bytes():
@@ -77,7 +82,7 @@ def worker(args, rest):
 
     threading.Thread(target=report_memory, daemon=True).start()
     train.train(run, args.run_dir, progress=False, log=lambda m: print(json.dumps(dict(log=m)), flush=True),
-                resume=resume)
+                resume=resume, stop_at=args.stop_at)
     print(json.dumps(dict(peak_gpu_bytes=_peak_bytes(), done=True)), flush=True)
 
 
@@ -111,7 +116,7 @@ def summarise(env, agent, num_envs, updates, run_dir, lines, timed_out, wall):
         updates_per_step=train_cfg.get("updates_per_step", updates), batch_size=info.get("config", {}).get(
             "agent_config", {}).get("batch_size"),
         env_steps=int(float(rows[-1]["env_steps"])) if rows else 0,
-        wall_s=round(wall, 1), timed_out=timed_out,
+        wall_s=round(wall, 1), timed_out=timed_out, finished=(Path(run_dir) / "final.json").exists(),
         first_chunk_s=float(rows[0]["wall_time"]) if rows else None,
         env_steps_per_s=round(statistics.median(sps), 1) if sps else None,
         eval_100k=e100, eval_100k_at=s100, eval_500k=e500, eval_500k_at=s500,
@@ -139,6 +144,7 @@ def main():
                         "a run that has finished is reported without running again")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--run-dir", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--stop-at", type=float, default=None, help=argparse.SUPPRESS)
     args, rest = p.parse_known_args()
     if args.worker:
         return worker(args, rest)
@@ -160,8 +166,11 @@ def main():
                "--run-dir", str(run_dir)] + (["--updates-per-step", str(k)] if k else []) + \
               (["--resume"] if args.resume else []) + rest
         if args.resume and (run_dir / "final.json").exists():  # finished in an earlier call: report it as it stands
-            print(json.dumps(dict(summarise(args.env, args.agent, n, k, run_dir, [], False, 0.0), finished=True)))
+            print(json.dumps(summarise(args.env, args.agent, n, k, run_dir, [], False, 0.0)))
             continue
+        # The run stops itself (saving its state) at the last evaluation that leaves its next chunk
+        # inside the budget; the kill at the budget is the fallback.
+        cmd += ["--stop-at", str(time.time() + budget - STOP_MARGIN_S)]
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                                 env=dict(os.environ, PYTHONUNBUFFERED="1"))

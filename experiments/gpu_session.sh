@@ -57,18 +57,20 @@ mkdir -p runs/gpu
 bash experiments/gpu_state.sh unpack .gpu_state runs/gpu  # runs saved by an earlier call, maybe on another machine
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/gpu/xla_cache
 learn() {  # learn NAME [bench_learning.py options]: one run towards 500k env steps, in the background,
-           # saved into runs/gpu and resumed from there
+           # saved into runs/gpu and resumed from there; it stops itself (and saves) at the last
+           # evaluation whose next chunk would pass its budget
   local name=$1; shift
-  ( timeout $((budget - 10)) python3 experiments/bench_learning.py --budget-s $((budget - 40)) --total-steps 500000 \
+  ( timeout $((budget - 10)) python3 experiments/bench_learning.py --budget-s $((budget - 25)) --total-steps 500000 \
       --out-dir runs/gpu --resume --train.save_state true "$@" 2>&1 | tee "$out/$name.log" | grep '^{' > "$out/$name.jsonl" ) &
 }
 tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
   learn tdmpc_$n --num-envs $n --updates-per-step $k "$@"
 }
-slac_resumable() {  # slac_resumable NAME ENV [options]: 8 envs, 10k pre-training steps
+slac_resumable() {  # slac_resumable NAME ENV [options]: 8 envs, 10k pre-training steps; the state
+                    # (1.23 GB of pixel replay, seconds to write) is saved only when the call's budget ends it
   local name=$1 env=$2; shift 2
-  learn $name --agent slac --env $env --num-envs 8 --agent.pretrain_steps 10000 "$@"
+  learn $name --agent slac --env $env --num-envs 8 --agent.pretrain_steps 10000 --train.save_state_every 0 "$@"
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
@@ -88,9 +90,10 @@ case $phase in
   tdmpc_16) tdmpc 16 4 ;;
   tdmpc_16_seeds)  # seeds 0-4 of the 16-env setting as one vmapped sweep towards 500k, resumed across calls
     d=runs/gpu/cheetah_run-tdmpc-n16-k4-seeds5
-    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
+    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d" --time-limit $((budget - 40)))
     else cmd=(sweep --seeds 5 --seed 0 --env cheetah_run --agent tdmpc --preset gpu --num-envs 16 --total-steps 500000
-              --run-dir "$d" --train.updates_per_step 4 --train.save_state true --train.checkpoint false); fi
+              --run-dir "$d" --train.updates_per_step 4 --train.save_state true --train.checkpoint false
+              --time-limit $((budget - 40))); fi
     ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/tdmpc_16_seeds.log" 2>&1 ) & ;;
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;

@@ -4,6 +4,7 @@
         --num-envs 8 --run-dir runs/x --agent.lr 3e-4 --env.action_repeat 4 --train.updates_per_step 2
     jaxrl-stack sweep --seeds 4 --env cartpole_swingup --agent sac
     jaxrl-stack train --resume runs/x        # continue a run saved with --train.save_state true
+    jaxrl-stack train ... --train.save_state true --time-limit 3600   # stop within the hour, resumable
     jaxrl-stack eval --run-dir runs/x [--video]
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -53,6 +54,9 @@ def _parser():
         s.add_argument("--run-dir", default=None, help="default: runs/ENV-AGENT-sSEED-TIME")
         s.add_argument("--preset", default="cpu", help=f"preset profile: {', '.join(PROFILES)}")
         s.add_argument("--no-progress", action="store_true", help="no progress bar")
+        s.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                       help="stop at the last evaluation whose next chunk would end after this many seconds, "
+                            "saving state.npz there with --train.save_state true (resume with --resume)")
         if name == "sweep":
             s.add_argument("--seeds", type=int, required=True, help="number of seeds, run as one vmapped program")
         else:
@@ -107,6 +111,8 @@ def _resume(args, rest):
 def _train(args, rest):
     from jaxrl_stack import train as train_mod
 
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise ConfigError(f"--time-limit {args.time_limit:g} must be > 0 seconds")
     if getattr(args, "resume", None):
         run, run_dir, seeds = _resume(args, rest)
         print(f"run folder: {run_dir}", file=sys.stderr)
@@ -126,15 +132,17 @@ def _train(args, rest):
 
 def _run(train_mod, run, run_dir, args, seeds, resume=False):
     try:
+        stop_at = time.time() + args.time_limit if args.time_limit else None
         final = train_mod.train(run, run_dir, progress=not args.no_progress, seeds=seeds,
-                                log=lambda m: print(m, file=sys.stderr), resume=resume)
+                                log=lambda m: print(m, file=sys.stderr), resume=resume, stop_at=stop_at)
     except train_mod.TrainingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130
     ev = final.get("eval_return")
-    print(json.dumps(dict(run_dir=str(run_dir), env_steps=final.get("env_steps"), eval_return=ev)))
+    print(json.dumps(dict(run_dir=str(run_dir), env_steps=final.get("env_steps"), eval_return=ev,
+                          **({"stopped": True} if final.get("stopped") else {}))))
     return 0
 
 

@@ -130,7 +130,7 @@ def from_json(cfg: dict) -> RunConfig:
 
 def check_sizes(train: TrainConfig, module, agent_config, action_repeat: int = 1):
     minimum = dict(num_envs=1, total_steps=1, warmup_steps=0, updates_per_step=1, eval_episodes=1, eval_every=1,
-                   capacity_per_env=0)
+                   capacity_per_env=0, save_state_every=0)
     for name, low in minimum.items():
         value = getattr(train, name)
         if value < low:

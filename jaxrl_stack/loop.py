@@ -38,6 +38,9 @@ class TrainConfig:
     save_state: bool = False
     """After every evaluation, also save the whole training state (agent, replay, envs, keys) to
     state.npz, so that `jaxrl-stack train --resume DIR` continues the run from there."""
+    save_state_every: int = 1
+    """With save_state: save after every this many evaluations, and always when the run stops at
+    its time limit (`--time-limit`); 0 saves only then (a pixel replay takes seconds to write)."""
 
 
 @struct.dataclass

@@ -143,11 +143,15 @@ def _progress(total, disable):
                 bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
 
 
-def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=print, resume: bool = False) -> dict:
+def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=print, resume: bool = False,
+          stop_at: float | None = None) -> dict:
     """Runs training; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1.
 
     `resume` continues the run saved in `run_dir` (see `TrainConfig.save_state`) from its last
     evaluation, with the same results as a run that was never stopped.
+    `stop_at` (a `time.time()` value) ends the run early, at the last evaluation before it whose next
+    chunk (timed as the one before) would end after it; the state is saved there when
+    `save_state` is on, and the returned metrics get `stopped=True`.
     Returns the final metrics (per seed for a sweep). Raises TrainingError on a NaN.
     """
     run_dir = Path(run_dir)
@@ -210,14 +214,20 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
     last_time, last_steps = time.perf_counter(), env_steps
     last = {}
     warmup_iterations = -(-run.train.warmup_steps // program.env_steps_per_iteration)
+    every = run.train.save_state_every
+    stopped = False
     try:
         for i in range(first_chunk, program.num_chunks):
+            chunk_start, pretrain_s = time.time(), 0.0
             carry, metrics = chunk(carry)
             iteration = program.steps_per_chunk * (i + 1)
             env_steps = iteration * program.env_steps_per_iteration
             if pretrain is not None and iteration >= warmup_iterations and not bool(np.all(carry.pretrained)):
                 bar.set_description("model pre-training")
+                pre_start = time.time()
                 carry, pre_metrics = pretrain(carry)
+                jax.block_until_ready(carry)
+                pretrain_s = time.time() - pre_start
                 _check_finite(jax.device_get(pre_metrics), env_steps, " during pre-training")
                 log(f"pre-training done at env step {env_steps}: " +
                     ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in jax.device_get(pre_metrics).items()))
@@ -242,12 +252,19 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
                                    if np.any(np.isfinite(metrics["episode_return"])) else float("nan")))
                 last = {k: np.asarray(v).tolist() for k, v in metrics.items()}
                 last.update(env_steps=env_steps)
-            if run.train.save_state:
+            # Stop here if one more chunk like this one (without its pre-training) would pass stop_at.
+            stopped = (stop_at is not None and i + 1 < program.num_chunks
+                       and time.time() + (time.time() - chunk_start - pretrain_s) > stop_at)
+            if run.train.save_state and (stopped or (every and (i + 1) % every == 0)):
                 save_state(run_dir / STATE_FILE, carry, env_steps, round(now - start, 2))
             bar.update(env_steps - bar.n)
             ret = np.nanmean(metrics["episode_return"]) if np.any(np.isfinite(metrics["episode_return"])) else float("nan")
             bar.set_description("train")
             bar.set_postfix_str(f"sps={sps:,.0f} return={ret:.1f} eval={np.mean(metrics['eval_return']):.1f}")
+            if stopped:
+                log(f"stopping at env step {env_steps} of {total}: the next chunk would pass the time limit"
+                    + (f"; resume with: jaxrl-stack train --resume {run_dir}" if run.train.save_state else ""))
+                break
     except KeyboardInterrupt:
         log(f"interrupted at env step {env_steps}; keeping {run_dir}")
         _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar)
@@ -256,6 +273,8 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
         _finish(run, run_dir, None, writers, summary, sweep, seeds, bar)
         raise
     _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar)
+    if stopped:
+        return dict(last, stopped=True)
     with open(run_dir / "final.json", "w") as f:
         json.dump(dict(last, wall_time=time.perf_counter() - start), f, indent=2)
     return last

@@ -1,6 +1,7 @@
 """Loop: one trace of the chunk, determinism for a seed, sweep equivalence, run-folder outputs."""
 import csv
 import json
+import time
 
 import jax
 import numpy as np
@@ -172,6 +173,37 @@ def test_resume_after_interrupt_equals_an_unbroken_run(tmp_path, monkeypatch, se
         assert len(whole) == 4 and parts == whole
 
 
+def test_time_limit_stops_saves_and_resumes(tmp_path, monkeypatch):
+    """A run past its stop_at stops at the first evaluation, saves its state there even with
+    save_state_every 0, writes no final.json, and resumed writes the unbroken run's rows;
+    save_state_every 2 saves after every second evaluation."""
+    overrides = {"train.total_steps": 400, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
+                 "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10,
+                 "train.checkpoint": False, "train.save_state": True}
+    real, saved = train.save_state, []
+
+    def record(path, carry, env_steps, wall):
+        saved.append(env_steps)
+        real(path, carry, env_steps, wall)
+
+    monkeypatch.setattr(train, "save_state", record)
+    run = resolve("toy_point", "sac", seed=1, overrides=dict(overrides, **{"train.save_state_every": 2}))
+    train.train(run, tmp_path / "whole", progress=False, log=lambda m: None)
+    assert saved == [200, 400]
+
+    saved.clear()
+    run = resolve("toy_point", "sac", seed=1, overrides=dict(overrides, **{"train.save_state_every": 0}))
+    logs = []
+    out = train.train(run, tmp_path / "parts", progress=False, log=logs.append, stop_at=time.time())
+    assert out["stopped"] and out["env_steps"] == 100 and saved == [100]
+    assert "stopping at env step 100 of 400" in logs[-1] and "--resume" in logs[-1]
+    assert not (tmp_path / "parts" / "final.json").exists()
+    out = train.train(run, tmp_path / "parts", progress=False, log=lambda m: None, resume=True)
+    assert "stopped" not in out and saved == [100] and (tmp_path / "parts" / "final.json").exists()
+    whole, parts = (_metric_rows(tmp_path / r / "metrics.csv") for r in ("whole", "parts"))
+    assert len(whole) == 4 and parts == whole
+
+
 def test_resume_errors(tmp_path, capsys):
     from jaxrl_stack import cli
 
@@ -193,3 +225,6 @@ def test_resume_errors(tmp_path, capsys):
     assert cli.main(["train", "--run-dir", str(tmp_path / "cli"), *args]) == 0
     assert cli.main(["train", "--resume", str(tmp_path / "cli"), "--no-progress"]) == 2
     assert "already finished (200 of 200 env steps)" in capsys.readouterr().err
+    assert cli.main(["train", "--run-dir", str(tmp_path / "cli2"), *args, "--time-limit", "0"]) == 2
+    assert "--time-limit 0 must be > 0 seconds" in capsys.readouterr().err
+    assert not (tmp_path / "cli2").exists()
