@@ -362,7 +362,9 @@ def _posterior(model, params, features, actions, key):
         return out[1], out
 
     keys = jax.random.split(k_rest, features.shape[0] - 1)
-    _, rest = jax.lax.scan(step, first[1], (features[1:], actions[:-1], keys))
+    # Unrolled: the sequence is short (8 steps), and each while-loop iteration is a round trip to
+    # the host on a GPU, three loops per update (this filter, its gradient, the actor-critic pass).
+    _, rest = jax.lax.scan(step, first[1], (features[1:], actions[:-1], keys), unroll=True)
     return tuple(jnp.concatenate([a[None], b], 0) for a, b in zip(first, rest))
 
 
