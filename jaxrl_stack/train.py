@@ -11,6 +11,7 @@ import json
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -136,6 +137,19 @@ def plot(run_dir: Path):
     plt.close(fig)
 
 
+def eval_keys_like(key, seeds: int):
+    """The evaluation key(s) of one chunk: one key, or one per seed for a sweep."""
+    return jax.random.split(key, seeds) if seeds > 0 else key
+
+
+def compile_side_by_side(programs: dict) -> dict:
+    """{name: (jitted, args)} -> {name: compiled}; XLA compiles outside the GIL, so the programs
+    (the chunk, the evaluation, a pre-training phase) compile at the same time."""
+    lowered = {name: fn.lower(*args) for name, (fn, args) in programs.items()}
+    with ThreadPoolExecutor(len(lowered)) as pool:
+        return dict(zip(lowered, pool.map(lambda lo: lo.compile(), lowered.values())))
+
+
 def _progress(total, disable):
     from tqdm import tqdm
 
@@ -217,6 +231,12 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
     every = run.train.save_state_every
     stopped = False
     try:
+        programs = dict(chunk=(chunk, (carry,)), evaluate=(evaluate, (carry.agent, eval_keys_like(eval_key, seeds))))
+        if pretrain is not None and not bool(np.all(carry.pretrained)):
+            programs["pretrain"] = (pretrain, (carry,))
+        bar.set_description("compiling")
+        compiled = compile_side_by_side(programs)
+        chunk, evaluate, pretrain = compiled["chunk"], compiled["evaluate"], compiled.get("pretrain", pretrain)
         for i in range(first_chunk, program.num_chunks):
             chunk_start, pretrain_s = time.time(), 0.0
             carry, metrics = chunk(carry)
@@ -232,8 +252,7 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
                 log(f"pre-training done at env step {env_steps}: " +
                     ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in jax.device_get(pre_metrics).items()))
             eval_key, k = jax.random.split(eval_key)
-            eval_keys = jax.random.split(k, seeds) if sweep else k
-            ev = evaluate(carry.agent, eval_keys)
+            ev = evaluate(carry.agent, eval_keys_like(k, seeds))
             metrics = jax.device_get(dict(metrics, **ev))
             now = time.perf_counter()
             sps = (env_steps - last_steps) * max(seeds, 1) / (now - last_time)
