@@ -228,3 +228,11 @@ def test_resume_errors(tmp_path, capsys):
     assert cli.main(["train", "--run-dir", str(tmp_path / "cli2"), *args, "--time-limit", "0"]) == 2
     assert "--time-limit 0 must be > 0 seconds" in capsys.readouterr().err
     assert not (tmp_path / "cli2").exists()
+    # A time limit that has passed by the first evaluation: stopped there, saved, resumable.
+    assert cli.main(["train", "--run-dir", str(tmp_path / "cli2"), *args, "--time-limit", "0.001"]) == 0
+    out = capsys.readouterr()
+    row = json.loads(out.out.strip().splitlines()[-1])
+    assert row["stopped"] is True and row["env_steps"] == 100 and row["run_dir"] == str(tmp_path / "cli2")
+    assert "stopping at env step 100 of 200" in out.err
+    assert cli.main(["train", "--resume", str(tmp_path / "cli2"), "--no-progress", "--time-limit", "600"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["env_steps"] == 200
