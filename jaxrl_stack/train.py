@@ -237,6 +237,7 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
         bar.set_description("compiling")
         compiled = compile_side_by_side(programs)
         chunk, evaluate, pretrain = compiled["chunk"], compiled["evaluate"], compiled.get("pretrain", pretrain)
+        bar.set_description("")
         for i in range(first_chunk, program.num_chunks):
             chunk_start, pretrain_s = time.time(), 0.0
             carry, metrics = chunk(carry)
