@@ -90,10 +90,10 @@ case $phase in
   tdmpc_16) tdmpc 16 4 ;;
   tdmpc_16_seeds)  # seeds 0-4 of the 16-env setting as one vmapped sweep towards 500k, resumed across calls
     d=runs/gpu/cheetah_run-tdmpc-n16-k4-seeds5
-    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d" --time-limit $((budget - 40)))
+    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
     else cmd=(sweep --seeds 5 --seed 0 --env cheetah_run --agent tdmpc --preset gpu --num-envs 16 --total-steps 500000
-              --run-dir "$d" --train.updates_per_step 4 --train.save_state true --train.checkpoint false
-              --time-limit $((budget - 40))); fi
+              --run-dir "$d" --train.updates_per_step 4 --train.save_state true --train.checkpoint false); fi
+    cmd+=(--time-limit $((budget - 40)))
     ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/tdmpc_16_seeds.log" 2>&1 ) & ;;
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;

@@ -247,11 +247,11 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
                 bar.set_description("model pre-training")
                 pre_start = time.time()
                 carry, pre_metrics = pretrain(carry)
-                jax.block_until_ready(carry)
+                pre_metrics = jax.device_get(pre_metrics)  # waits for the pre-training program
                 pretrain_s = time.time() - pre_start
-                _check_finite(jax.device_get(pre_metrics), env_steps, " during pre-training")
+                _check_finite(pre_metrics, env_steps, " during pre-training")
                 log(f"pre-training done at env step {env_steps}: " +
-                    ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in jax.device_get(pre_metrics).items()))
+                    ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in pre_metrics.items()))
             eval_key, k = jax.random.split(eval_key)
             ev = evaluate(carry.agent, eval_keys_like(k, seeds))
             metrics = jax.device_get(dict(metrics, **ev))
@@ -273,8 +273,9 @@ def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=pr
                 last = {k: np.asarray(v).tolist() for k, v in metrics.items()}
                 last.update(env_steps=env_steps)
             # Stop here if one more chunk like this one (without its pre-training) would pass stop_at.
+            clock = time.time()
             stopped = (stop_at is not None and i + 1 < program.num_chunks
-                       and time.time() + (time.time() - chunk_start - pretrain_s) > stop_at)
+                       and clock + (clock - chunk_start - pretrain_s) > stop_at)
             if run.train.save_state and (stopped or (every and (i + 1) % every == 0)):
                 save_state(run_dir / STATE_FILE, carry, env_steps, round(now - start, 2))
             bar.update(env_steps - bar.n)
