@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # GPU measurements, one phase per call of under 10 minutes.
-# Usage: bash experiments/gpu_session.sh OUT_DIR PHASE [BUDGET_S]
+# Usage: bash experiments/gpu_session.sh OUT_DIR PHASE [BUDGET_S [OPTIONS]]
 #   camera:     pixel-observation rates (bench_camera.py)
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   tdmpc_1_rate: the same for TD-MPC at 1 env (gpu preset), with a time limit of BUDGET_S (200 s)
@@ -11,6 +11,8 @@
 #   tdmpc_256, tdmpc_16, tdmpc_1, slac_cheetah, slac_stack, slac_cheetah_resume, slac_stack_resume:
 #     one of those runs with the GPU to itself (the *_resume ones through bench_learning.py --agent slac,
 #     the other two SLAC ones through bench_slac.py, which also times compile and pre-training).
+#   Options after BUDGET_S go to the first call of slac_cheetah_resume (e.g. --agent.conv_dtype bfloat16);
+#   a resumed call takes the saved run's own configuration.
 #   tdmpc_16_seeds: seeds 0-4 of tdmpc_16 as one vmapped `jaxrl-stack sweep`, resumed with `train --resume`.
 #   shared_small: TD-MPC at 256 and 16 envs sharing the GPU. The 1-env TD-MPC run and SLAC do not
 #     reach their first evaluation in a call on a GPU shared four ways, so they run alone
@@ -98,7 +100,7 @@ case $phase in
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC towards 500k env steps across calls, saved and resumed like tdmpc_1.
-  slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels ;;
+  slac_cheetah_resume) slac_resumable slac_cheetah_resume cheetah_run_pixels "${@:4}" ;;
   slac_stack) slac stack_pixels stack "${stack_curve[@]}" ;;
   slac_stack_resume) slac_resumable slac_stack_resume stack_pixels "${stack_curve[@]}" ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;

@@ -107,7 +107,12 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
 
     module = agents.get(agent)
     agent_defaults = {f.name: getattr(module.Config(), f.name) for f in dataclasses.fields(module.Config)}
-    agent_config = module.Config(**_apply(agent_defaults, groups["agent"], "agent", f"agent {agent!r}"))
+    try:
+        agent_config = module.Config(**_apply(agent_defaults, groups["agent"], "agent", f"agent {agent!r}"))
+    except ValueError as e:  # a value the agent's Config refuses
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(str(e)) from None
     try:
         env_defaults = envs.options(env)
     except ValueError as e:

@@ -1,7 +1,7 @@
 """Flax modules shared by the agents."""
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -50,12 +50,15 @@ class ConvEncoder(nn.Module):
     """Images [..., H, W, C] float -> features [..., features]: stride-2 convs down to 4x4, then a 4x4 valid conv.
 
     For 64x64 inputs: widths base, 2base, 4base, 8base (5x5 then 3x3 kernels), leaky ReLU, as in SLAC.
+    `dtype` is the convolutions' compute type (e.g. jnp.bfloat16; parameters stay float32); the
+    features come out float32 either way.
     """
 
     base_depth: int = 32
     features: int = 256
     negative_slope: float = 0.2
     kernel_init: Callable = nn.initializers.glorot_uniform()  # Keras's default, as in the official SLAC model
+    dtype: Any = None  # None: the inputs' type
 
     @nn.compact
     def __call__(self, x):
@@ -66,24 +69,26 @@ class ConvEncoder(nn.Module):
         for i in range(_conv_levels(image[0])):
             kernel = (5, 5) if i == 0 else (3, 3)
             x = nn.Conv(self.base_depth * 2 ** min(i, 3), kernel, strides=2, padding="SAME",
-                        kernel_init=self.kernel_init)(x)
+                        kernel_init=self.kernel_init, dtype=self.dtype)(x)
             x = nn.leaky_relu(x, self.negative_slope)
-        x = nn.Conv(self.features, (4, 4), padding="VALID", kernel_init=self.kernel_init)(x)
+        x = nn.Conv(self.features, (4, 4), padding="VALID", kernel_init=self.kernel_init, dtype=self.dtype)(x)
         x = nn.leaky_relu(x, self.negative_slope)
-        return x.reshape(lead + (self.features,))
+        return x.reshape(lead + (self.features,)).astype(jnp.float32)
 
 
 class ConvDecoder(nn.Module):
     """Vectors [..., D] -> image means [..., H, W, C]: a 4x4 valid transposed conv from 1x1, then stride-2 ones.
 
     Mirrors ConvEncoder (for 64x64: 8base, 4base, 2base, base, then C with a 5x5 kernel); a leaky ReLU
-    after every layer, the output one included.
+    after every layer, the output one included. `dtype` as in ConvEncoder; the image means come out
+    float32.
     """
 
     image_shape: Sequence[int]  # (H, W, C)
     base_depth: int = 32
     negative_slope: float = 0.2
     kernel_init: Callable = nn.initializers.glorot_uniform()  # Keras's default, as in the official SLAC model
+    dtype: Any = None  # None: the inputs' type
 
     @nn.compact
     def __call__(self, z):
@@ -93,16 +98,18 @@ class ConvDecoder(nn.Module):
         levels = _conv_levels(height)
         lead = z.shape[:-1]
         x = z.reshape((-1, 1, 1, z.shape[-1]))
-        x = nn.ConvTranspose(self.base_depth * 8, (4, 4), padding="VALID", kernel_init=self.kernel_init)(x)
+        x = nn.ConvTranspose(self.base_depth * 8, (4, 4), padding="VALID", kernel_init=self.kernel_init,
+                             dtype=self.dtype)(x)
         x = nn.leaky_relu(x, self.negative_slope)
         for j in range(levels):
             if j == levels - 1:
-                x = nn.ConvTranspose(channels, (5, 5), strides=(2, 2), padding="SAME", kernel_init=self.kernel_init)(x)
+                x = nn.ConvTranspose(channels, (5, 5), strides=(2, 2), padding="SAME", kernel_init=self.kernel_init,
+                                     dtype=self.dtype)(x)
             else:
                 x = nn.ConvTranspose(self.base_depth * 2 ** min(levels - 2 - j, 3), (3, 3), strides=(2, 2),
-                                     padding="SAME", kernel_init=self.kernel_init)(x)
+                                     padding="SAME", kernel_init=self.kernel_init, dtype=self.dtype)(x)
             x = nn.leaky_relu(x, self.negative_slope)  # on the output too, as in the official SLAC decoder
-        return x.reshape(lead + (height, width, channels))
+        return x.reshape(lead + (height, width, channels)).astype(jnp.float32)
 
 
 class SimNorm(nn.Module):

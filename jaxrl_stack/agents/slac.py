@@ -45,6 +45,9 @@ from flax import struct
 from jaxrl_stack.networks import MLP, ConvDecoder, ConvEncoder, sample_tanh_gaussian
 
 
+CONV_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     history_length: int = 8
@@ -93,6 +96,13 @@ class Config:
     """Upper clip of the policy log standard deviation."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip of every optimiser (0: off, as in the paper)."""
+    conv_dtype: str = "float32"
+    """Compute type of the conv encoder and decoder, float32 or bfloat16; parameters, optimisers and
+    everything after the convolutions stay float32."""
+
+    def __post_init__(self):
+        if self.conv_dtype not in CONV_DTYPES:
+            raise ValueError(f"agent.conv_dtype={self.conv_dtype!r} is not valid; valid: {', '.join(CONV_DTYPES)}")
 
 
 # ----------------------------------------------------------------------------- networks
@@ -128,8 +138,9 @@ class LatentModel(nn.Module):
 
     def setup(self):
         c = self.config
-        self.encoder = ConvEncoder(c.base_depth, c.feature_size)
-        self.decoder = ConvDecoder(self.image_shape, c.base_depth)
+        dtype = CONV_DTYPES[c.conv_dtype]
+        self.encoder = ConvEncoder(c.base_depth, c.feature_size, dtype=dtype)
+        self.decoder = ConvDecoder(self.image_shape, c.base_depth, dtype=dtype)
         self.z1_first_posterior = Gaussian(c.latent1_size, c.model_hidden)  # q(z1_0 | x_0)
         self.z1_posterior = Gaussian(c.latent1_size, c.model_hidden)  # q(z1_t | x_t, z2_{t-1}, a_{t-1})
         self.z1_prior = Gaussian(c.latent1_size, c.model_hidden)  # p(z1_t | z2_{t-1}, a_{t-1})
