@@ -244,3 +244,29 @@ def test_replay_sequences_never_cross_an_episode_start():
         assert np.all((np.diff(t, axis=0) % 256 == 1) | (mask[1:] == 0))
         full += int(mask.all(0).sum())
     assert full > 0.5 * 5 * 64
+
+
+def test_bfloat16_convs_keep_float32_parameters_and_outputs(state, batch):
+    """conv_dtype=bfloat16: the convolutions run in bf16, parameters, gradients, features and means stay f32."""
+    cfg = slac.Config(**{**CFG.__dict__, "conv_dtype": "bfloat16"})
+    model, _, _ = slac._nets(cfg, SPEC)
+    images = slac._images(batch["obs"]["pixels"], SPEC)
+    jaxpr = str(jax.make_jaxpr(lambda p, x: model.apply(p, x, method=slac.LatentModel.encode))(state.model, images))
+    convs = [line for line in jaxpr.splitlines() if "conv_general_dilated" in line]
+    assert convs and all("bf16" in line for line in convs)
+    feats = model.apply(state.model, images, method=slac.LatentModel.encode)
+    assert feats.dtype == jnp.float32
+    bf_state = state.replace(config=cfg)
+    key = jax.random.PRNGKey(4)
+    (loss32, _), (loss16, _) = (slac.model_loss(state.model, s, batch, key) for s in (state, bf_state))
+    assert abs(float(loss16) - float(loss32)) < 0.01 * abs(float(loss32))
+    grads = jax.grad(lambda p: slac.model_loss(p, bf_state, batch, key)[0])(state.model)
+    assert all(g.dtype == jnp.float32 for g in jax.tree.leaves(grads))
+    assert all(bool(jnp.isfinite(g).all()) for g in jax.tree.leaves(grads))
+
+
+def test_unknown_conv_dtype_is_a_one_line_config_error():
+    from jaxrl_stack.config import ConfigError, resolve
+
+    with pytest.raises(ConfigError, match=r"agent.conv_dtype='float16'.*valid: float32, bfloat16"):
+        resolve("stack_pixels", "slac", overrides={"agent.conv_dtype": "float16"})
