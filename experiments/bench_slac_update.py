@@ -1,11 +1,12 @@
 """Time SLAC's updates alone at the paper's sizes, for each conv compute type.
 
-    python experiments/bench_slac_update.py [--dtypes float32 bfloat16] [--steps 50] [--small]
+    python experiments/bench_slac_update.py [--dtypes float32 bfloat16] [--updates update pretrain_update]
+                                            [--steps 50] [--small]
 
-For each type: one jitted `lax.scan` of --steps model-only updates (`pretrain_update`) and one of
---steps full updates (model + actor-critic, `update`), on a fixed random batch of 256 sequences of
-9 uint8 64x64x3 frames; prints one JSON line per type with the compile time and ms per update
-(best of --repeats runs). --small shrinks the model and images for a quick check on a CPU.
+For each update and type: one jitted `lax.scan` of --steps full updates (model + actor-critic, `update`) and
+one of --steps model-only updates (`pretrain_update`), on a fixed random batch of 256 sequences of
+9 uint8 64x64x3 frames; prints one JSON line per type and update with the compile time and ms per
+update (best of --repeats runs, after one warm-up run). --small shrinks the model and images for a quick check on a CPU.
 """
 from __future__ import annotations
 
@@ -51,6 +52,8 @@ def timed(fn, state, batch, key, steps, repeats):
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--dtypes", nargs="+", default=list(slac.CONV_DTYPES), choices=list(slac.CONV_DTYPES))
+    p.add_argument("--updates", nargs="+", default=["update", "pretrain_update"],
+                   choices=["update", "pretrain_update"])
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--small", action="store_true", help="shrunk model and 32x32 images")
@@ -58,17 +61,17 @@ def main():
     size, action_size = (32, 6) if args.small else (64, 6)
     small = dict(base_depth=8, feature_size=64, latent1_size=16, latent2_size=64, model_hidden=64, hidden=(64, 64),
                  batch_size=16, model_batch_size=8) if args.small else {}
-    for dtype in args.dtypes:
-        cfg = slac.Config(conv_dtype=dtype, **small)
-        spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((size, size, 3), jnp.uint8)}, action_size=action_size,
-                       episode_length=250, action_repeat=4)
-        state = slac.init(jax.random.PRNGKey(0), spec, cfg)
-        batch = batch_for(cfg, size, action_size, np.random.default_rng(0))
-        row = dict(device=jax.devices()[0].device_kind, conv_dtype=dtype, steps=args.steps, image=size)
-        for name, fn in (("pretrain_update", slac.pretrain_update), ("update", slac.update)):
-            c, ms, loss = timed(fn, state, batch, jax.random.PRNGKey(1), args.steps, args.repeats)
-            row.update({f"{name}_compile_s": round(c, 1), f"{name}_ms": round(ms, 3), f"{name}_last_loss": loss})
-        print(json.dumps(row), flush=True)
+    spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((size, size, 3), jnp.uint8)}, action_size=action_size,
+                   episode_length=250, action_repeat=4)
+    for name in args.updates:  # each update for every type before the next update
+        for dtype in args.dtypes:
+            cfg = slac.Config(conv_dtype=dtype, **small)
+            state = slac.init(jax.random.PRNGKey(0), spec, cfg)
+            batch = batch_for(cfg, size, action_size, np.random.default_rng(0))
+            c, ms, loss = timed(getattr(slac, name), state, batch, jax.random.PRNGKey(1), args.steps, args.repeats)
+            print(json.dumps(dict(device=jax.devices()[0].device_kind, conv_dtype=dtype, update=name, image=size,
+                                  steps=args.steps, compile_s=round(c, 1), ms=round(ms, 3), last_model_loss=loss)),
+                  flush=True)
 
 
 if __name__ == "__main__":
