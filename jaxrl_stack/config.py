@@ -109,9 +109,9 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
     agent_defaults = {f.name: getattr(module.Config(), f.name) for f in dataclasses.fields(module.Config)}
     try:
         agent_config = module.Config(**_apply(agent_defaults, groups["agent"], "agent", f"agent {agent!r}"))
+    except ConfigError:
+        raise
     except ValueError as e:  # a value the agent's Config refuses
-        if isinstance(e, ConfigError):
-            raise
         raise ConfigError(str(e)) from None
     try:
         env_defaults = envs.options(env)
