@@ -21,7 +21,6 @@ import dataclasses
 import json
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -33,7 +32,7 @@ import numpy as np
 from jaxrl_stack import replay as rb
 from jaxrl_stack.cli import _split_overrides
 from jaxrl_stack.config import resolve
-from jaxrl_stack.train import build
+from jaxrl_stack.train import build, compile_side_by_side
 
 
 # Published SLAC (decoder variance 0.1, action repeat 4), mean eval return of 10 seeds at these environment
@@ -73,15 +72,12 @@ def main():
 
     t = time.perf_counter()
     carry = jax.block_until_ready(jax.jit(program.init)(jax.random.PRNGKey(args.seed)))
-    lowered = [jax.jit(program.chunk, donate_argnums=0).lower(carry),
-               jax.jit(program.evaluate).lower(carry.agent, jax.random.PRNGKey(0))]
+    programs = dict(chunk=(jax.jit(program.chunk, donate_argnums=0), (carry,)),
+                    evaluate=(jax.jit(program.evaluate), (carry.agent, jax.random.PRNGKey(0))))
     if program.pretrain:
-        lowered.append(jax.jit(program.pretrain, donate_argnums=0).lower(carry))
-    # XLA compiles outside the GIL: the three programs compile side by side.
-    with ThreadPoolExecutor(len(lowered)) as pool:
-        compiled = list(pool.map(lambda lo: lo.compile(), lowered))
-    chunk, evaluate = compiled[:2]
-    pretrain = compiled[2] if program.pretrain else None
+        programs["pretrain"] = (jax.jit(program.pretrain, donate_argnums=0), (carry,))
+    compiled = compile_side_by_side(programs)
+    chunk, evaluate, pretrain = compiled["chunk"], compiled["evaluate"], compiled.get("pretrain")
     _emit(dict(base, phase="setup", compile_s=round(time.perf_counter() - t, 1),
                replay_bytes=rb.nbytes(carry.replay), replay_rows=rb.capacity(carry.replay) * run.train.num_envs,
                num_envs=run.train.num_envs, updates_per_step=run.train.updates_per_step,

@@ -3,23 +3,29 @@
     python experiments/bench_slac_update.py [--dtypes float32 bfloat16] [--updates update pretrain_update]
                                             [--steps 50] [--small]
 
-For each update and type: one jitted `lax.scan` of --steps full updates (model + actor-critic, `update`) and
-one of --steps model-only updates (`pretrain_update`), on a fixed random batch of 256 sequences of
-9 uint8 64x64x3 frames; prints one JSON line per type and update with the compile time and ms per
-update (best of --repeats runs, after one warm-up run). --small shrinks the model and images for a quick check on a CPU.
+For each update (full: model + actor-critic, `update`; model only, `pretrain_update`) and type:
+one jitted `lax.scan` of --steps updates on a fixed random batch (gpu preset: 256 sequences of
+9 uint8 64x64x3 frames); one JSON line each with the compile time and ms per update (best of
+--repeats runs, after one warm-up run). --small takes the cpu preset's shrunk model and 32x32
+images, for a quick check on a CPU.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxrl_stack.agents import slac
 from envs.core import EnvSpec
+from jaxrl_stack.agents import slac
+from jaxrl_stack.config import resolve
 
 
 def batch_for(cfg: slac.Config, size: int, action_size: int, rng):
@@ -59,13 +65,13 @@ def main():
     p.add_argument("--small", action="store_true", help="shrunk model and 32x32 images")
     args = p.parse_args()
     size, action_size = (32, 6) if args.small else (64, 6)
-    small = dict(base_depth=8, feature_size=64, latent1_size=16, latent2_size=64, model_hidden=64, hidden=(64, 64),
-                 batch_size=16, model_batch_size=8) if args.small else {}
+    profile = "cpu" if args.small else "gpu"  # the presets' agent sizes: shrunk, or the paper's
     spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((size, size, 3), jnp.uint8)}, action_size=action_size,
                    episode_length=250, action_repeat=4)
     for name in args.updates:  # each update for every type before the next update
         for dtype in args.dtypes:
-            cfg = slac.Config(conv_dtype=dtype, **small)
+            cfg = resolve("cheetah_run_pixels", "slac", overrides={"agent.conv_dtype": dtype},
+                          profile=profile).agent_config
             state = slac.init(jax.random.PRNGKey(0), spec, cfg)
             batch = batch_for(cfg, size, action_size, np.random.default_rng(0))
             c, ms, loss = timed(getattr(slac, name), state, batch, jax.random.PRNGKey(1), args.steps, args.repeats)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -248,7 +249,7 @@ def test_replay_sequences_never_cross_an_episode_start():
 
 def test_bfloat16_convs_keep_float32_parameters_and_outputs(state, batch):
     """conv_dtype=bfloat16: the convolutions run in bf16, parameters, gradients, features and means stay f32."""
-    cfg = slac.Config(**{**CFG.__dict__, "conv_dtype": "bfloat16"})
+    cfg = dataclasses.replace(CFG, conv_dtype="bfloat16")
     model, _, _ = slac._nets(cfg, SPEC)
     images = slac._images(batch["obs"]["pixels"], SPEC)
     jaxpr = str(jax.make_jaxpr(lambda p, x: model.apply(p, x, method=slac.LatentModel.encode))(state.model, images))
