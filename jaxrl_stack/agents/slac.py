@@ -98,7 +98,8 @@ class Config:
     """Global gradient-norm clip of every optimiser (0: off, as in the paper)."""
     conv_dtype: str = "float32"
     """Compute type of the conv encoder and decoder, float32 or bfloat16; parameters, optimisers and
-    everything after the convolutions stay float32."""
+    everything after the convolutions stay float32. At the paper's sizes bfloat16 measured slower
+    per update on an H200 (experiments/RESULTS.md, "bfloat16 convolutions")."""
 
     def __post_init__(self):
         if self.conv_dtype not in CONV_DTYPES:
