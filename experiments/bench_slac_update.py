@@ -1,18 +1,28 @@
 """Time SLAC's updates alone at the paper's sizes, for each conv compute type.
 
     python experiments/bench_slac_update.py [--dtypes float32 bfloat16] [--updates update pretrain_update]
-                                            [--steps 50] [--small]
+                                            [--steps 50] [--small] [--breakdown]
 
 For each update (full: model + actor-critic, `update`; model only, `pretrain_update`) and type:
 one jitted `lax.scan` of --steps updates on a fixed random batch (gpu preset: 256 sequences of
 9 uint8 64x64x3 frames); one JSON line each with the compile time and ms per update (best of
---repeats runs, after one warm-up run). --small takes the cpu preset's shrunk model and 32x32
-images, for a quick check on a CPU.
+--repeats runs, after one warm-up run), and `kernels`: the kernels one update launches in the
+compiled scan (see `launches`). --small takes the cpu preset's shrunk model and 32x32 images, for a quick
+check on a CPU.
+
+--breakdown times, instead, the parts of the model update one by one, each a forward and backward
+pass on the model batch (32 sequences) with a gradient for every model parameter: the encoder
+(`encode`), the decoder on fixed latents (`decode`), the 8-step filter on fixed features
+(`filter`), and Adam's step over the model's parameters (`adam`), next to the whole
+`pretrain_update`. Each of the first three also takes a plain gradient step on every model
+parameter, timed alone as `sgd`: subtract it to read the part by itself. A part's ms divided by its kernels says whether it is bound by arithmetic or
+by the number of kernels it launches.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -24,8 +34,51 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.core import EnvSpec
+import optax
+
 from jaxrl_stack.agents import slac
 from jaxrl_stack.config import resolve
+
+# Instructions that run no kernel of their own: views, tuples and control flow.
+_FREE = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant", "while", "conditional", "call",
+         "after-all", "partition-id", "replica-id", "opt-barrier"}
+
+
+def launches(compiled) -> int:
+    """Kernels one iteration of a compiled `lax.scan` launches, read from its optimised HLO: each
+    instruction of the loop body counts one (a fusion, a library call for a convolution or a
+    matmul, a copy...), except those that run none (_FREE); calls (such as a GPU's command
+    buffers) count what they call, and a nested loop counts its body once."""
+    comps, name, entry = {}, None, None
+    for line in compiled.as_text().split("\n"):
+        head = re.match(r"(ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head and not line.startswith(" "):
+            name = head.group(2)
+            comps[name] = []
+            entry = name if head.group(1) else entry
+        elif name and line.startswith("  "):
+            comps[name].append(line)
+
+    def count(comp, seen):
+        total = 0
+        for line in comps.get(comp, ()):
+            op = re.match(r"\s+(?:ROOT )?%?\S+ = .*? ([a-z][\w\-]*)\(", line)
+            if not op:
+                continue
+            called = re.findall(r"(?:body|to_apply|calls)=%?([\w.\-]+)", line)
+            if op.group(1) in ("while", "call") and called and called[0] not in seen:
+                total += count(called[0], seen | {called[0]})
+            elif op.group(1) not in _FREE:
+                total += 1
+        return total
+
+    # The scan's loop: the while of the entry computation that carries the most values.
+    loops = [line for line in comps[entry] if re.search(r" while\(", line)]
+    if not loops:
+        raise ValueError("no while loop in the compiled program")
+    outer = max(loops, key=lambda line: line.split(" while(")[0].count(","))
+    body = re.search(r"body=%?([\w.\-]+)", outer).group(1)
+    return count(body, {body})
 
 
 def batch_for(cfg: slac.Config, size: int, action_size: int, rng):
@@ -46,13 +99,54 @@ def timed(fn, state, batch, key, steps, repeats):
     t0 = time.perf_counter()
     compiled = jax.jit(run).lower(state, key).compile()
     compile_s = time.perf_counter() - t0
+    kernels = launches(compiled)
     best = float("inf")
     for _ in range(repeats + 1):  # the first run warms up
         t0 = time.perf_counter()
         out = compiled(state, key)
         float(out[1][-1])
         best = min(best, time.perf_counter() - t0)
-    return compile_s, 1e3 * best / steps, float(out[1][-1])
+    return compile_s, 1e3 * best / steps, float(out[1][-1]), kernels
+
+
+def parts(state, batch, key):
+    """name -> fn(state, batch, key) -> (state, {"model_loss": scalar}) for each part of the model update."""
+    cfg = state.config
+    model, _, _ = slac._nets(cfg, state.spec)
+    sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
+    images = slac._images(sub["obs"]["pixels"], state.spec)
+    features = model.apply(state.model, images, method=slac.LatentModel.encode)
+    z1, z2, _, _ = slac._posterior(model, state.model, features, sub["action"], key)
+    z = jnp.concatenate([z1, z2], -1)
+    tx = slac._adam(cfg, cfg.model_lr)
+
+    def with_grad(loss):  # a gradient step on the model's parameters (plain SGD, so Adam stays out)
+        def fn(state, batch, key):
+            value, grads = jax.value_and_grad(loss)(state.model, key)
+            model = jax.tree.map(lambda p, g: p - 1e-9 * g, state.model, grads)
+            return state.replace(model=model), {"model_loss": value}
+        return fn
+
+    def adam(state, batch, key):
+        scale = 1e-3 * jax.random.normal(key, ())
+        grads = jax.tree.map(lambda p: jnp.full_like(p, scale), state.model)
+        updates, opt = tx.update(grads, state.model_opt, state.model)
+        return state.replace(model=optax.apply_updates(state.model, updates), model_opt=opt), \
+            {"model_loss": jnp.zeros(())}
+
+    def sgd(state, batch, key):
+        step = 1e-9 * jax.random.normal(key, ())
+        model = jax.tree.map(lambda p: p - step, state.model)
+        return state.replace(model=model), {"model_loss": jnp.zeros(())}
+
+    return {
+        "sgd": sgd,
+        "encode": with_grad(lambda p, k: jnp.mean(model.apply(p, images, method=slac.LatentModel.encode))),
+        "decode": with_grad(lambda p, k: jnp.mean(model.apply(p, z, method=slac.LatentModel.decode))),
+        "filter": with_grad(lambda p, k: sum(jnp.mean(x) for x in slac._posterior(model, p, features, sub["action"], k))),
+        "adam": adam,
+        "pretrain_update": slac.pretrain_update,
+    }
 
 
 def main():
@@ -63,22 +157,34 @@ def main():
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--small", action="store_true", help="shrunk model and 32x32 images")
+    p.add_argument("--breakdown", action="store_true", help="time the parts of the model update (see above)")
     args = p.parse_args()
     size, action_size = (32, 6) if args.small else (64, 6)
     profile = "cpu" if args.small else "gpu"  # the presets' agent sizes: shrunk, or the paper's
     spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((size, size, 3), jnp.uint8)}, action_size=action_size,
                    episode_length=250, action_repeat=4)
+    def setting(dtype):
+        cfg = resolve("cheetah_run_pixels", "slac", overrides={"agent.conv_dtype": dtype},
+                      profile=profile).agent_config
+        return slac.init(jax.random.PRNGKey(0), spec, cfg), batch_for(cfg, size, action_size, np.random.default_rng(0))
+
+    def report(dtype, name, fn, state, batch):
+        c, ms, loss, kernels = timed(fn, state, batch, jax.random.PRNGKey(1), args.steps, args.repeats)
+        print(json.dumps(dict(device=jax.devices()[0].device_kind, conv_dtype=dtype, update=name, image=size,
+                              steps=args.steps, compile_s=round(c, 1), ms=round(ms, 3), kernels=kernels,
+                              us_per_kernel=round(1e3 * ms / max(kernels, 1), 2), last_model_loss=loss)),
+              flush=True)
+
+    if args.breakdown:
+        for dtype in args.dtypes:
+            state, batch = setting(dtype)
+            for name, fn in parts(state, batch, jax.random.PRNGKey(2)).items():
+                report(dtype, name, fn, state, batch)
+        return
     for name in args.updates:  # each update for every type before the next update
         for dtype in args.dtypes:
-            cfg = resolve("cheetah_run_pixels", "slac", overrides={"agent.conv_dtype": dtype},
-                          profile=profile).agent_config
-            state = slac.init(jax.random.PRNGKey(0), spec, cfg)
-            batch = batch_for(cfg, size, action_size, np.random.default_rng(0))
-            c, ms, loss = timed(getattr(slac, name), state, batch, jax.random.PRNGKey(1), args.steps, args.repeats)
-            print(json.dumps(dict(device=jax.devices()[0].device_kind, conv_dtype=dtype, update=name, image=size,
-                                  steps=args.steps, compile_s=round(c, 1), ms=round(ms, 3), last_model_loss=loss)),
-                  flush=True)
-
+            state, batch = setting(dtype)
+            report(dtype, name, getattr(slac, name), state, batch)
 
 if __name__ == "__main__":
     main()
