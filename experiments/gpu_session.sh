@@ -4,6 +4,8 @@
 #   camera:     pixel-observation rates (bench_camera.py)
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   tdmpc_1_rate: the same for TD-MPC at 1 env (gpu preset), with a time limit of BUDGET_S (200 s)
+#   slac_update: SLAC's model update timed part by part, then its two updates alone
+#     (bench_slac_update.py --breakdown, float32), with a time limit of BUDGET_S (150 s)
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
@@ -43,6 +45,10 @@ fi
 if [ "$phase" = throughput ]; then
   run 200 sac python3 experiments/bench_loop.py --env cheetah_run --agent sac --preset gpu --steps 50 --num-envs 128 1024
   run 90 tdmpc python3 experiments/bench_loop.py --env cheetah_run --agent tdmpc --preset gpu --steps 10 --num-envs 256
+  exit 0
+fi
+if [ "$phase" = slac_update ]; then
+  run "${3:-150}" slac_update python3 experiments/bench_slac_update.py --dtypes float32 --breakdown --steps 30
   exit 0
 fi
 if [ "$phase" = tdmpc_1_rate ]; then  # 1-env TD-MPC training rate alone (planning + 1 update per agent step)
@@ -104,7 +110,7 @@ case $phase in
   slac_stack) slac stack_pixels stack "${stack_curve[@]}" ;;
   slac_stack_resume) slac_resumable slac_stack_resume stack_pixels "${stack_curve[@]}" ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;
-  *) echo "unknown phase $phase: camera, throughput, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
+  *) echo "unknown phase $phase: camera, throughput, slac_update, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
