@@ -7,16 +7,16 @@ For each update (full: model + actor-critic, `update`; model only, `pretrain_upd
 one jitted `lax.scan` of --steps updates on a fixed random batch (gpu preset: 256 sequences of
 9 uint8 64x64x3 frames); one JSON line each with the compile time and ms per update (best of
 --repeats runs, after one warm-up run), and `kernels`: the kernels one update launches in the
-compiled scan (see `launches`). --small takes the cpu preset's shrunk model and 32x32 images, for a quick
-check on a CPU.
+compiled scan (see `launches`). --small takes the cpu preset's shrunk model and 32x32 images, for
+a quick check on a CPU.
 
 --breakdown times, instead, the parts of the model update one by one, each a forward and backward
 pass on the model batch (32 sequences) with a gradient for every model parameter: the encoder
 (`encode`), the decoder on fixed latents (`decode`), the 8-step filter on fixed features
 (`filter`), and Adam's step over the model's parameters (`adam`), next to the whole
 `pretrain_update`. Each of the first three also takes a plain gradient step on every model
-parameter, timed alone as `sgd`: subtract it to read the part by itself. A part's ms divided by its kernels says whether it is bound by arithmetic or
-by the number of kernels it launches.
+parameter, timed alone as `sgd`: subtract it to read the part by itself. A part's ms divided by
+its kernels says whether it is bound by arithmetic or by the number of kernels it launches.
 """
 from __future__ import annotations
 
@@ -32,10 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from envs.core import EnvSpec
 import optax
 
+from envs.core import EnvSpec
 from jaxrl_stack.agents import slac
 from jaxrl_stack.config import resolve
 
@@ -163,6 +162,7 @@ def main():
     profile = "cpu" if args.small else "gpu"  # the presets' agent sizes: shrunk, or the paper's
     spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((size, size, 3), jnp.uint8)}, action_size=action_size,
                    episode_length=250, action_repeat=4)
+
     def setting(dtype):
         cfg = resolve("cheetah_run_pixels", "slac", overrides={"agent.conv_dtype": dtype},
                       profile=profile).agent_config
@@ -185,6 +185,7 @@ def main():
         for dtype in args.dtypes:
             state, batch = setting(dtype)
             report(dtype, name, getattr(slac, name), state, batch)
+
 
 if __name__ == "__main__":
     main()
