@@ -47,7 +47,8 @@ def launches(compiled) -> int:
     """Kernels one iteration of a compiled `lax.scan` launches, read from its optimised HLO: each
     instruction of the loop body counts one (a fusion, a library call for a convolution or a
     matmul, a copy...), except those that run none (_FREE); calls (such as a GPU's command
-    buffers) count what they call, and a nested loop counts its body once."""
+    buffers) count what they call, a nested loop counts its body once, and a conditional's
+    branches are not counted."""
     comps, name, entry = {}, None, None
     for line in compiled.as_text().split("\n"):
         head = re.match(r"(ENTRY )?%?([\w.\-]+) .*\{$", line)

@@ -4,7 +4,7 @@
 #   camera:     pixel-observation rates (bench_camera.py)
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   tdmpc_1_rate: the same for TD-MPC at 1 env (gpu preset), with a time limit of BUDGET_S (200 s)
-#   slac_update: SLAC's model update timed part by part, then its two updates alone
+#   slac_update: SLAC's model update timed part by part, next to the whole of it
 #     (bench_slac_update.py --breakdown, float32), with a time limit of BUDGET_S (150 s)
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
