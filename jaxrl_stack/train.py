@@ -98,9 +98,10 @@ def load_state(path: Path, template):
 
 
 def _check_finite(metrics: dict, env_steps: int, seed_label: str = ""):
+    """Raises on a non-finite metric; returns (episode_return, every eval_return* column) are not checked:
+    they are the env's sums, and episode_return is NaN in a chunk where no episode ended."""
     for name, value in metrics.items():
-        if name in ("episode_return", "eval_return", "eval_return_std", "eval_return_sampled",
-                    "eval_return_sampled_std"):
+        if "return" in name:
             continue
         v = np.asarray(value)
         if not np.all(np.isfinite(v)):
