@@ -17,6 +17,8 @@
 #   Options after BUDGET_S go to the first call of slac_cheetah_resume (e.g. --agent.conv_dtype bfloat16);
 #   a resumed call takes the saved run's own configuration.
 #   tdmpc_16_seeds: seeds 0-4 of tdmpc_16 as one vmapped `jaxrl-stack sweep`, resumed with `train --resume`.
+#   slac_cheetah_seeds [SEEDS]: seeds 0..SEEDS-1 (default 2) of slac_cheetah_resume's setting as one vmapped
+#     sweep, resumed the same way (each seed keeps its own 1.23 GB replay on the GPU).
 #   shared_small: TD-MPC at 256 and 16 envs sharing the GPU. The 1-env TD-MPC run and SLAC do not
 #     reach their first evaluation in a call on a GPU shared four ways, so they run alone
 #     (tdmpc_1, slac_stack_resume).
@@ -111,6 +113,14 @@ case $phase in
               --run-dir "$d" --train.updates_per_step 4 --train.save_state true --train.checkpoint false); fi
     cmd+=(--time-limit $((budget - 40)))
     ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/tdmpc_16_seeds.log" 2>&1 ) & ;;
+  slac_cheetah_seeds)
+    seeds=${4:-2} d=runs/gpu/cheetah_run_pixels-slac-n8-seeds${4:-2}
+    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
+    else cmd=(sweep --seeds "$seeds" --seed 0 --env cheetah_run_pixels --agent slac --preset gpu --num-envs 8
+              --total-steps 500000 --run-dir "$d" --agent.pretrain_steps 10000 --train.eval_sampled true
+              --train.save_state true --train.save_state_every 0 --train.checkpoint false); fi
+    cmd+=(--time-limit $((budget - 40)))
+    ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/slac_cheetah_seeds.log" 2>&1 ) & ;;
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC towards 500k env steps across calls, saved and resumed like tdmpc_1.
@@ -119,7 +129,7 @@ case $phase in
   slac_stack_resume) slac_resumable slac_stack_resume stack_pixels "${stack_curve[@]}" ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;
   *) echo "unknown phase $phase: camera, throughput, slac_update, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
-       "slac_cheetah, slac_cheetah_resume, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
+       "slac_cheetah, slac_cheetah_resume, slac_cheetah_seeds, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
 wait
