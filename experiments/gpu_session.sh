@@ -114,7 +114,7 @@ case $phase in
     cmd+=(--time-limit $((budget - 40)))
     ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/tdmpc_16_seeds.log" 2>&1 ) & ;;
   slac_cheetah_seeds)
-    seeds=${4:-2} d=runs/gpu/cheetah_run_pixels-slac-n8-seeds${4:-2}
+    seeds=${4:-2}; d=runs/gpu/cheetah_run_pixels-slac-n8-seeds$seeds
     if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
     else cmd=(sweep --seeds "$seeds" --seed 0 --env cheetah_run_pixels --agent slac --preset gpu --num-envs 8
               --total-steps 500000 --run-dir "$d" --agent.pretrain_steps 10000 --train.eval_sampled true
