@@ -84,11 +84,21 @@ tdmpc() {  # tdmpc NUM_ENVS UPDATES_PER_STEP [options]
   local n=$1 k=$2; shift 2
   learn tdmpc_$n --num-envs $n --updates-per-step $k "$@"
 }
-slac_resumable() {  # slac_resumable NAME ENV [options]: 8 envs, 10k pre-training steps, both policies evaluated; the state
-                    # (1.23 GB of pixel replay, seconds to write) is saved only when the call's budget ends it
+# The SLAC runs resumed across calls: 8 envs, 10k pre-training steps, both policies evaluated; the state
+# (1.23 GB of pixel replay per seed, seconds to write) is saved only when the call's budget ends it.
+slac_setting=(--agent slac --num-envs 8 --agent.pretrain_steps 10000 --train.save_state_every 0 --train.eval_sampled true)
+slac_resumable() {  # slac_resumable NAME ENV [options]
   local name=$1 env=$2; shift 2
-  learn $name --agent slac --env $env --num-envs 8 --agent.pretrain_steps 10000 --train.save_state_every 0 \
-    --train.eval_sampled true "$@"
+  learn $name --env $env "${slac_setting[@]}" "$@"
+}
+seeds_resumable() {  # seeds_resumable NAME RUN_DIR SEEDS [sweep options]: seeds 0..SEEDS-1 as one vmapped sweep towards
+                     # 500k env steps in the background, saved at the call's time limit and resumed from RUN_DIR
+  local name=$1 d=$2 n=$3 cmd; shift 3
+  if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
+  else cmd=(sweep --seeds "$n" --seed 0 --preset gpu --total-steps 500000 --run-dir "$d" --train.save_state true
+            --train.checkpoint false "$@"); fi
+  ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --time-limit $((budget - 40)) --no-progress \
+      > "$out/$name.log" 2>&1 ) &
 }
 slac() {  # slac ENV NAME [overrides]
   local env=$1 name=$2; shift 2
@@ -106,21 +116,11 @@ case $phase in
   # One run with the GPU to itself (time-slicing hurts the small, latency-bound kernels most):
   tdmpc_256) tdmpc 256 64 ;;
   tdmpc_16) tdmpc 16 4 ;;
-  tdmpc_16_seeds)  # seeds 0-4 of the 16-env setting as one vmapped sweep towards 500k, resumed across calls
-    d=runs/gpu/cheetah_run-tdmpc-n16-k4-seeds5
-    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
-    else cmd=(sweep --seeds 5 --seed 0 --env cheetah_run --agent tdmpc --preset gpu --num-envs 16 --total-steps 500000
-              --run-dir "$d" --train.updates_per_step 4 --train.save_state true --train.checkpoint false); fi
-    cmd+=(--time-limit $((budget - 40)))
-    ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/tdmpc_16_seeds.log" 2>&1 ) & ;;
-  slac_cheetah_seeds)
-    seeds=${4:-2}; d=runs/gpu/cheetah_run_pixels-slac-n8-seeds$seeds
-    if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
-    else cmd=(sweep --seeds "$seeds" --seed 0 --env cheetah_run_pixels --agent slac --preset gpu --num-envs 8
-              --total-steps 500000 --run-dir "$d" --agent.pretrain_steps 10000 --train.eval_sampled true
-              --train.save_state true --train.save_state_every 0 --train.checkpoint false); fi
-    cmd+=(--time-limit $((budget - 40)))
-    ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --no-progress > "$out/slac_cheetah_seeds.log" 2>&1 ) & ;;
+  tdmpc_16_seeds)  # seeds 0-4 of the 16-env setting
+    seeds_resumable tdmpc_16_seeds runs/gpu/cheetah_run-tdmpc-n16-k4-seeds5 5 --env cheetah_run --agent tdmpc \
+      --num-envs 16 --train.updates_per_step 4 ;;
+  slac_cheetah_seeds) seeds_resumable slac_cheetah_seeds runs/gpu/cheetah_run_pixels-slac-n8-seeds${4:-2} ${4:-2} \
+      --env cheetah_run_pixels "${slac_setting[@]}" ;;
   tdmpc_1) tdmpc 1 1 ;;
   slac_cheetah) slac cheetah_run_pixels cheetah ;;
   # SLAC towards 500k env steps across calls, saved and resumed like tdmpc_1.

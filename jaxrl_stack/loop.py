@@ -231,5 +231,5 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
         lambda c: agent.update(c.agent, rb.sample(c.replay, c.key, batch, seq_len, cross), c.key)[1], example)
     names = tuple(sorted(metric_shapes))
     return Program(init=init, chunk=chunk, evaluate=evaluate, eval_names=eval_names, pretrain=pretrain,
-                   steps_per_chunk=steps_per_chunk,
-                   num_chunks=num_chunks, env_steps_per_iteration=per_iteration, metric_names=names)
+                   steps_per_chunk=steps_per_chunk, num_chunks=num_chunks, env_steps_per_iteration=per_iteration,
+                   metric_names=names)
