@@ -5,8 +5,9 @@
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   tdmpc_1_rate: the same for TD-MPC at 1 env (gpu preset), with a time limit of BUDGET_S (200 s)
 #   slac_update: SLAC's model update timed part by part, next to the whole of it
-#     (bench_slac_update.py --breakdown, float32, both decoder upsamplings), then the whole update with
-#     and without --agent.cross_episodes, within BUDGET_S (300 s)
+#     (bench_slac_update.py --breakdown, float32, sub-pixel decoder), then the whole update and the model
+#     update under three XLA CUDA-graph settings, and the whole update with --agent.cross_episodes true,
+#     within BUDGET_S (300 s)
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
@@ -52,12 +53,17 @@ if [ "$phase" = throughput ]; then
 fi
 if [ "$phase" = slac_update ]; then
   limit=${3:-300}
-  run $((limit * 2 / 3)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples transpose subpixel \
+  run $((limit / 4)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
     --breakdown --steps 30
-  for cross in false true; do  # the whole update with and without sequences across episode starts
-    run $((limit / 6)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
-      --updates update --steps 30 --agent.cross_episodes $cross
+  # The whole update and the model update under XLA's CUDA-graph settings: its default, none, and
+  # the default plus whole while loops (the training loop and the scans inside an update) as graphs.
+  for flags in "" "--xla_gpu_enable_command_buffer=" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
+    echo "XLA_FLAGS=$flags" >> "$out/slac_update.log"
+    XLA_FLAGS="$flags" run $((limit / 6)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 \
+      --upsamples subpixel --steps 30 | sed "s|}$|, \"xla_flags\": \"$flags\"}|" | tee -a "$out/slac_update_flags.jsonl"
   done
+  run $((limit / 6)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
+    --updates update --steps 30 --agent.cross_episodes true  # sequences across episode starts, as the official replay
   exit 0
 fi
 if [ "$phase" = tdmpc_1_rate ]; then  # 1-env TD-MPC training rate alone (planning + 1 update per agent step)
