@@ -148,7 +148,11 @@ def main(argv=None):
     ax.set_ylabel("evaluation return")
     ax.set_title(args.title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if len(ax.get_lines()) > 6:  # many curves: the legend beside the axes, not over them
+        fig.set_size_inches(9.5, 4)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1))
+    else:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out, dpi=110)
     print(args.out, file=sys.stderr)
