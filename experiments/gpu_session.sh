@@ -5,9 +5,10 @@
 #   throughput: SAC and TD-MPC training rates next to the random-action env rate, one at a time
 #   tdmpc_1_rate: the same for TD-MPC at 1 env (gpu preset), with a time limit of BUDGET_S (200 s)
 #   slac_update: SLAC's model update timed part by part, next to the whole of it
-#     (bench_slac_update.py --breakdown, float32, sub-pixel decoder), then the whole update and the model
-#     update under three XLA CUDA-graph settings, and the whole update with --agent.cross_episodes true,
-#     within BUDGET_S (300 s)
+#     (bench_slac_update.py --breakdown, float32, both decoder upsamplings), then the whole update with
+#     and without --agent.cross_episodes, within BUDGET_S (300 s)
+#   slac_graphs: the whole update and the model update under three XLA CUDA-graph settings, within
+#     BUDGET_S (300 s)
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
@@ -53,17 +54,21 @@ if [ "$phase" = throughput ]; then
 fi
 if [ "$phase" = slac_update ]; then
   limit=${3:-300}
-  run $((limit / 4)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
+  run $((limit * 2 / 3)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples transpose subpixel \
     --breakdown --steps 30
-  # The whole update and the model update under XLA's CUDA-graph settings: its default, none, and
-  # the default plus whole while loops (the training loop and the scans inside an update) as graphs.
-  for flags in "" "--xla_gpu_enable_command_buffer=" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
-    echo "XLA_FLAGS=$flags" >> "$out/slac_update.log"
-    XLA_FLAGS="$flags" run $((limit / 6)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 \
-      --upsamples subpixel --steps 30 | sed "s|}$|, \"xla_flags\": \"$flags\"}|" | tee -a "$out/slac_update_flags.jsonl"
+  for cross in false true; do  # the whole update with and without sequences across episode starts
+    run $((limit / 6)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
+      --updates update --steps 30 --agent.cross_episodes $cross
   done
-  run $((limit / 6)) slac_update python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
-    --updates update --steps 30 --agent.cross_episodes true  # sequences across episode starts, as the official replay
+  exit 0
+fi
+if [ "$phase" = slac_graphs ]; then  # the updates under XLA's CUDA-graph settings: its default, none, and
+  limit=${3:-300}                    # the default plus whole while loops (the training loop's too) as graphs
+  for flags in "" "--xla_gpu_enable_command_buffer=" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
+    echo "XLA_FLAGS=$flags" >> "$out/slac_graphs.log"
+    XLA_FLAGS="$flags" run $((limit / 3)) slac_graphs python3 experiments/bench_slac_update.py --dtypes float32 \
+      --upsamples subpixel --steps 30 | sed "s|}$|, \"xla_flags\": \"$flags\"}|" | tee -a "$out/slac_graphs.jsonl"
+  done
   exit 0
 fi
 if [ "$phase" = tdmpc_1_rate ]; then  # 1-env TD-MPC training rate alone (planning + 1 update per agent step)
@@ -134,7 +139,7 @@ case $phase in
   slac_stack) slac stack_pixels stack "${stack_curve[@]}" ;;
   slac_stack_resume) slac_resumable slac_stack_resume stack_pixels "${stack_curve[@]}" ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;
-  *) echo "unknown phase $phase: camera, throughput, slac_update, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
+  *) echo "unknown phase $phase: camera, throughput, slac_update, slac_graphs, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_cheetah_seeds, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
