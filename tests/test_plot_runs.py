@@ -71,3 +71,23 @@ def test_sampled_policy_curve(tmp_path):
     out = tmp_path / "fig.png"
     plot_runs.main([str(run), str(plain), "--sampled", "--out", str(out)])
     assert out.stat().st_size > 1000
+
+
+def _png_size(path):
+    with open(path, "rb") as f:
+        head = f.read(24)
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def test_many_curves_put_the_legend_beside_the_axes(tmp_path):
+    runs = []
+    for i in range(7):
+        run = tmp_path / f"run{i}"
+        run.mkdir()
+        _write(run / "metrics.csv", ["env_steps", "eval_return"], [[50, i], [100, i + 1]])
+        runs.append(str(run))
+    few, many = tmp_path / "few.png", tmp_path / "many.png"
+    plot_runs.main(runs[:2] + ["--out", str(few)])
+    plot_runs.main(runs + ["--out", str(many)])
+    (w_few, h_few), (w_many, h_many) = _png_size(few), _png_size(many)
+    assert h_many == h_few and w_many > 1.3 * w_few  # a wider figure, the legend in the extra width
