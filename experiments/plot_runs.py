@@ -11,7 +11,8 @@ step; its columns are recognised by name (step: `step` or `OriginalEnvironmentSt
 `return`, `reward` or `AverageReturnEvalPolicy`), and it is drawn as the mean over seeds with a
 band of one standard deviation. `--where COLUMN=VALUE` keeps only the reference rows that match.
 `--sampled` adds, for each run whose metrics.csv has it, the sampling policy's return (runs with
-`--train.eval_sampled true`; published SLAC curves are of that policy) as a dotted line.
+`--train.eval_sampled true`; published SLAC curves are of that policy) as a dotted line. With more
+than six curves the figure widens and the legend goes beside the axes.
 """
 from __future__ import annotations
 
