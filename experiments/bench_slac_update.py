@@ -10,8 +10,9 @@ one jitted `lax.scan` of --steps updates on a fixed random batch (gpu preset: 25
 9 uint8 64x64x3 frames); one JSON line each with the compile time and ms per update (best of
 --repeats runs, after one warm-up run), and `kernels`: the kernels one update launches in the
 compiled scan (see `launches`). --small takes the cpu preset's shrunk model and 32x32 images, for
-a quick check on a CPU. Extra --agent.NAME VALUE options apply to every setting (e.g.
---agent.cross_episodes true, whose filter also computes the restart at every step).
+a quick check on a CPU. Each line also records the XLA_FLAGS it ran under. Extra --agent.NAME
+VALUE options apply to every setting (e.g. --agent.cross_episodes true, whose filter also computes
+the restart at every step).
 
 --breakdown times, instead, the parts of the model update one by one, each a forward and backward
 pass on the model batch (32 sequences) with a gradient for every model parameter: the encoder
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import time
@@ -185,7 +187,8 @@ def main():
         print(json.dumps(dict(device=jax.devices()[0].device_kind, conv_dtype=dtype, decoder_upsample=upsample,
                               **extra, update=name, image=size,
                               steps=args.steps, compile_s=round(c, 1), ms=round(ms, 3), kernels=kernels,
-                              us_per_kernel=round(1e3 * ms / max(kernels, 1), 2), last_model_loss=loss)),
+                              us_per_kernel=round(1e3 * ms / max(kernels, 1), 2), last_model_loss=loss,
+                              xla_flags=os.environ.get("XLA_FLAGS", ""))),
               flush=True)
 
     settings = [(d, u) for d in args.dtypes for u in args.upsamples]

@@ -65,9 +65,8 @@ fi
 if [ "$phase" = slac_graphs ]; then  # the updates under XLA's CUDA-graph settings: its default, none, and
   limit=${3:-300}                    # the default plus whole while loops (the training loop's too) as graphs
   for flags in "" "--xla_gpu_enable_command_buffer=" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
-    echo "XLA_FLAGS=$flags" >> "$out/slac_graphs.log"
     XLA_FLAGS="$flags" run $((limit / 3)) slac_graphs python3 experiments/bench_slac_update.py --dtypes float32 \
-      --upsamples subpixel --steps 30 | sed "s|}$|, \"xla_flags\": \"$flags\"}|" | tee -a "$out/slac_graphs.jsonl"
+      --upsamples subpixel --steps 30  # each JSON line records its XLA_FLAGS
   done
   exit 0
 fi

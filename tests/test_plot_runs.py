@@ -3,6 +3,7 @@ import csv
 import sys
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
@@ -73,12 +74,6 @@ def test_sampled_policy_curve(tmp_path):
     assert out.stat().st_size > 1000
 
 
-def _png_size(path):
-    with open(path, "rb") as f:
-        head = f.read(24)
-    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-
-
 def test_many_curves_put_the_legend_beside_the_axes(tmp_path):
     runs = []
     for i in range(7):
@@ -89,5 +84,5 @@ def test_many_curves_put_the_legend_beside_the_axes(tmp_path):
     few, many = tmp_path / "few.png", tmp_path / "many.png"
     plot_runs.main(runs[:2] + ["--out", str(few)])
     plot_runs.main(runs + ["--out", str(many)])
-    (w_few, h_few), (w_many, h_many) = _png_size(few), _png_size(many)
+    (h_few, w_few), (h_many, w_many) = plt.imread(few).shape[:2], plt.imread(many).shape[:2]
     assert h_many == h_few and w_many > 1.3 * w_few  # a wider figure, the legend in the extra width
