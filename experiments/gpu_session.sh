@@ -9,6 +9,8 @@
 #     and without --agent.cross_episodes, within BUDGET_S (300 s)
 #   slac_graphs: the whole update and the model update under three XLA CUDA-graph settings, within
 #     BUDGET_S (300 s)
+#   seed_convs: SLAC's encoder for 2 and 4 seeds vmapped, as a sweep runs it, against one seed
+#     (bench_seed_convs.py), within BUDGET_S (120 s)
 #   learning_a: SAC (1M env steps, 16 envs) and TD-MPC (16 and 256 envs) learning runs
 #   learning_b: SLAC (cheetah_run_pixels, stack_pixels triplet 1) and TD-MPC (1 env)
 #     The runs of learning_a and learning_b share the one GPU (each process gets a slice of its
@@ -68,6 +70,11 @@ if [ "$phase" = slac_graphs ]; then  # the updates under XLA's CUDA-graph settin
     XLA_FLAGS="$flags" run $((limit / 3)) slac_graphs python3 experiments/bench_slac_update.py --dtypes float32 \
       --upsamples subpixel --steps 30  # each JSON line records its XLA_FLAGS
   done
+  exit 0
+fi
+if [ "$phase" = seed_convs ]; then
+  limit=${3:-120}
+  for seeds in 2 4; do run $((limit / 2)) seed_convs python3 experiments/bench_seed_convs.py --seeds $seeds; done
   exit 0
 fi
 if [ "$phase" = tdmpc_1_rate ]; then  # 1-env TD-MPC training rate alone (planning + 1 update per agent step)
@@ -138,7 +145,7 @@ case $phase in
   slac_stack) slac stack_pixels stack "${stack_curve[@]}" ;;
   slac_stack_resume) slac_resumable slac_stack_resume stack_pixels "${stack_curve[@]}" ;;
   shared_small) tdmpc 256 64; tdmpc 16 4 ;;
-  *) echo "unknown phase $phase: camera, throughput, slac_update, slac_graphs, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
+  *) echo "unknown phase $phase: camera, throughput, slac_update, slac_graphs, seed_convs, tdmpc_1_rate, learning_a, learning_b, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1," \
        "slac_cheetah, slac_cheetah_resume, slac_cheetah_seeds, slac_stack, slac_stack_resume, shared_small"; exit 2 ;;
 esac
 sleep 120; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv
