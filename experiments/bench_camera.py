@@ -16,26 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import jax
 import jax.numpy as jnp
 
 import envs
+from timing import best_of
 
 PARTS = ("render", "render_half", "physics", "pixels_env")  # run in this order
-
-
-def _timed(fn, *args, repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t0
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best, compile_s
 
 
 def _step_scan(env, steps):
@@ -88,12 +76,12 @@ def main(argv=None):
             if name in ("render", "render_half"):
                 data = jax.jit(jax.vmap(physics_env.reset))(keys).data
                 env = pixels_env if name == "render" else half_env
-                seconds, compile_s = _timed(_render_scan(env, args.steps), data, repeats=args.repeats)
+                seconds, compile_s = best_of(_render_scan(env, args.steps), data, repeats=args.repeats)
             else:
                 env = physics_env if name == "physics" else pixels_env
                 state = jax.jit(jax.vmap(env.reset))(keys)
-                seconds, compile_s = _timed(_step_scan(env, args.steps), state, jax.random.PRNGKey(1),
-                                            repeats=args.repeats)
+                seconds, compile_s = best_of(_step_scan(env, args.steps), state, jax.random.PRNGKey(1),
+                                             repeats=args.repeats)
             fps[num_envs][name] = num_envs * args.steps / seconds
             print(json.dumps({"bench": "camera", "what": name, "num_envs": num_envs, "steps": args.steps,
                               "env_frames_per_s": round(fps[num_envs][name], 1), "seconds": round(seconds, 4),

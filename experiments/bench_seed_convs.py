@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -29,20 +28,11 @@ import jax
 import jax.numpy as jnp
 
 from jaxrl_stack.networks import ConvEncoder
-
-
-def best_ms(fn, args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))  # compile and warm up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return min(times) * 1e3
+from timing import best_of
 
 
 def forms(encoder):
-    """{(pass, form): (function, takes stacked seeds)} for the encoder."""
+    """{(pass, form): jitted function} for the encoder; the "vmap" forms take every seed's parameters and images."""
     def forward(params, images):
         return encoder.apply(params, images)
 
@@ -51,8 +41,8 @@ def forms(encoder):
 
     out = {}
     for name, fn in (("forward", forward), ("forward_backward", backward)):
-        out[(name, "single")] = (jax.jit(fn), False)
-        out[(name, "vmap")] = (jax.jit(jax.vmap(fn)), True)
+        out[(name, "single")] = jax.jit(fn)
+        out[(name, "vmap")] = jax.jit(jax.vmap(fn))
     return out
 
 
@@ -73,14 +63,15 @@ def main(argv=None):
     images = jax.random.uniform(jax.random.PRNGKey(1), (args.seeds, args.batch, args.image, args.image, 3))
     params = jax.vmap(lambda k: encoder.init(k, images[0, :1]))(keys)
     single = {}
-    for (pass_name, form), (fn, stacked) in forms(encoder).items():
-        call = (params, images) if stacked else jax.tree.map(lambda x: x[0], (params, images))
-        ms = best_ms(fn, call, args.repeats)
+    for (pass_name, form), fn in forms(encoder).items():
+        seeds = args.seeds if form == "vmap" else 1
+        call = (params, images) if form == "vmap" else jax.tree.map(lambda x: x[0], (params, images))
+        ms = best_of(fn, *call, repeats=args.repeats)[0] * 1e3
         if form == "single":
             single[pass_name] = ms
-        per_seed = ms / (args.seeds if stacked else 1) / single[pass_name]
+        per_seed = ms / seeds / single[pass_name]
         print(json.dumps({"device": jax.devices()[0].device_kind, "pass": pass_name, "form": form,
-                          "seeds": args.seeds if stacked else 1, "batch": args.batch, "image": args.image,
+                          "seeds": seeds, "batch": args.batch, "image": args.image,
                           "ms": round(ms, 3), "per_seed_vs_single": round(per_seed, 3)}), flush=True)
 
 

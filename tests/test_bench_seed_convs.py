@@ -17,7 +17,7 @@ def test_the_vmapped_forms_match_each_seed_alone():
     params = jax.vmap(lambda k: encoder.init(k, images[0, :1]))(jax.random.split(jax.random.PRNGKey(0), 3))
     f = bench.forms(encoder)
     for name in ("forward", "forward_backward"):
-        single, vmapped = f[(name, "single")][0], f[(name, "vmap")][0]
+        single, vmapped = f[(name, "single")], f[(name, "vmap")]
         together = vmapped(params, images)
         for s in range(3):
             alone = single(jax.tree.map(lambda x: x[s], params), images[s])
