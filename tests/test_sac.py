@@ -51,8 +51,8 @@ def test_masked_transitions_do_not_count():
     batch = _batch(jax.random.PRNGKey(1))
     masked = dict(batch, mask=batch["mask"].at[1, 32:].set(0.0))
     poisoned = dict(masked, reward=masked["reward"].at[1, 32:].set(1e6))
-    l1, _ = sac.critic_loss(state.critic, state, sac._transitions(masked), jax.random.PRNGKey(0))
-    l2, _ = sac.critic_loss(state.critic, state, sac._transitions(poisoned), jax.random.PRNGKey(0))
+    l1, _ = sac.critic_loss(state.critic, state, sac.transitions(masked, 0.99), jax.random.PRNGKey(0))
+    l2, _ = sac.critic_loss(state.critic, state, sac.transitions(poisoned, 0.99), jax.random.PRNGKey(0))
     np.testing.assert_allclose(l1, l2, rtol=1e-6)
 
 
@@ -71,3 +71,56 @@ def test_temperature_moves_toward_target_entropy():
     for i in range(50):
         hi, m = update(hi, batch, jax.random.PRNGKey(i))
     assert float(m["alpha"]) > 1.05
+
+
+def test_n_step_target_on_a_hand_built_sequence():
+    # Two sequences of 3 steps (n_step = 3, L = 4). The first stays in one episode and was truncated
+    # nowhere: bootstrap from obs[3] with gamma^3. The second leaves its episode after row 2, where
+    # the episode terminated: rewards of rows 1-2 only, and no bootstrap.
+    g = 0.9
+    obs = jnp.arange(8, dtype=jnp.float32).reshape(4, 2, 1) * jnp.ones((1, 1, 3))
+    batch = dict(obs=obs, action=jnp.zeros((4, 2, 2)),
+                 reward=jnp.array([[9.0, 9.0], [1.0, 1.0], [2.0, 2.0], [4.0, 100.0]]),
+                 terminal=jnp.array([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0]]),
+                 first=jnp.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 1.0]]),
+                 mask=jnp.array([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 0.0]]))
+    tr = sac.transitions(batch, g)
+    np.testing.assert_allclose(tr["reward"], [1 + g * 2 + g * g * 4, 1 + g * 2], rtol=1e-6)
+    np.testing.assert_allclose(tr["discount"], [g ** 3, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(tr["next_obs"][:, 0], [obs[3, 0, 0], obs[2, 1, 0]])
+    np.testing.assert_allclose(tr["weight"], [1.0, 1.0])
+    # One step: the usual SAC target, whatever the rows beyond the first transition hold.
+    one = sac.transitions(jax.tree.map(lambda x: x[:2], batch), g)
+    np.testing.assert_allclose(one["reward"], [1.0, 1.0])
+    np.testing.assert_allclose(one["discount"], [g, g], rtol=1e-6)
+    assert sac.sequence_length(sac.Config(n_step=3)) == 4
+
+
+def test_bad_n_step_is_refused():
+    import pytest
+
+    with pytest.raises(ValueError, match="agent.n_step=0"):
+        sac.Config(n_step=0)
+
+
+def test_obs_norm_tracks_the_weighted_batch_statistics():
+    cfg = sac.Config(hidden=(16,), obs_norm=True)
+    state = sac.init(jax.random.PRNGKey(0), SPEC, cfg)
+    rows = []
+    update = jax.jit(sac.update)
+    for i in range(3):
+        batch = _batch(jax.random.PRNGKey(10 + i))
+        batch = dict(batch, obs=batch["obs"] * 3.0 + 5.0, mask=batch["mask"].at[:, :16].set(0.0))
+        state, _ = update(state, batch, jax.random.PRNGKey(i))
+        rows.append(np.asarray(batch["obs"][0, 16:]))  # rows whose weight is 0 must not count
+    seen = np.concatenate(rows)
+    np.testing.assert_allclose(state.obs_stats["mean"], seen.mean(0), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(state.obs_stats["var"], seen.var(0), rtol=1e-3)
+    z = sac.normalize(state.obs_stats, jnp.asarray(seen))
+    np.testing.assert_allclose(np.asarray(z).mean(0), 0.0, atol=1e-3)
+    # The policy acts on the standardised obs: moving the statistics changes the action.
+    obs = jnp.asarray(seen[:4])
+    a1, _ = sac.act(state, (), obs, jnp.zeros(4), jax.random.PRNGKey(0), False)
+    moved = state.replace(obs_stats=dict(state.obs_stats, mean=state.obs_stats["mean"] + 3.0))
+    a2, _ = sac.act(moved, (), obs, jnp.zeros(4), jax.random.PRNGKey(0), False)
+    assert not np.allclose(a1, a2)

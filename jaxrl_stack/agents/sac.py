@@ -29,7 +29,12 @@ class Config:
     tau: float = 0.005
     """Polyak rate of the target critics."""
     hidden: tuple = (256, 256)
-    """Hidden widths of the actor and critic MLPs."""
+    """Hidden widths of the actor MLP (and of the critics unless critic_hidden is set)."""
+    critic_hidden: tuple = ()
+    """Hidden widths of each critic MLP; () uses `hidden`. FastTD3 uses wider critics than actors."""
+    n_step: int = 1
+    """Steps of observed reward before bootstrapping: the target is sum_k gamma^k r_k + gamma^m V(s_m),
+    cut at the episode's end (m <= n_step). 1 is the usual one-step SAC target."""
     critic_layer_norm: bool = False
     """LayerNorm before each critic activation."""
     init_alpha: float = 1.0
@@ -44,6 +49,13 @@ class Config:
     """Update the actor and temperature every this many critic updates."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip (0: off)."""
+    obs_norm: bool = False
+    """Standardise observations by the running mean and variance of every batch `update` has seen
+    (Brax's and FastSAC's SAC normalise by default); features of near-zero spread are left unscaled."""
+
+    def __post_init__(self):
+        if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) or self.n_step < 1:
+            raise ValueError(f"agent.n_step={self.n_step!r} is not valid; valid choices: an integer >= 1")
 
 
 class Critic(nn.Module):
@@ -83,13 +95,14 @@ class AgentState:
     critic_opt: Any
     alpha_opt: Any
     step: jax.Array
+    obs_stats: Any  # dict(count, mean, var) with obs_norm, else None
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
 
 def _nets(config: Config, action_size: int):
     actor = Actor(tuple(config.hidden), action_size, config.log_std_min, config.log_std_max)
-    critic = Critic(tuple(config.hidden), config.critic_layer_norm)
+    critic = Critic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm)
     return actor, critic
 
 
@@ -106,6 +119,31 @@ def _flat_obs(obs):
     return obs.astype(jnp.float32)
 
 
+NORM_EPS = 1e-4  # variance floor: features that barely move (to 1e-2 std) are not blown up
+
+
+def normalize(stats, obs):
+    """obs standardised by the running statistics (identity when they are None)."""
+    if stats is None:
+        return obs
+    return jnp.clip((obs - stats["mean"]) / jnp.sqrt(stats["var"] + NORM_EPS), -10.0, 10.0)
+
+
+def update_stats(stats, obs, weight):
+    """Merges the weighted batch obs [B, D] into the running mean and variance (Chan et al.'s parallel rule)."""
+    if stats is None:
+        return None
+    w = weight[:, None]
+    n_b = jnp.maximum(weight.sum(), 1.0)
+    mean_b = jnp.sum(w * obs, 0) / n_b
+    var_b = jnp.sum(w * (obs - mean_b) ** 2, 0) / n_b
+    n = stats["count"] + n_b
+    delta = mean_b - stats["mean"]
+    mean = stats["mean"] + delta * n_b / n
+    var = (stats["var"] * stats["count"] + var_b * n_b + delta**2 * stats["count"] * n_b / n) / n
+    return dict(count=n, mean=mean, var=var)
+
+
 def init(key, spec, config: Config) -> AgentState:
     if spec.has_pixels:
         raise ValueError("sac works on state observations; use a state env (e.g. 'stack', not 'stack_pixels')")
@@ -118,15 +156,18 @@ def init(key, spec, config: Config) -> AgentState:
     critic_params = critic.init(k2, obs, act)
     log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
     tx = _optimizer(config)
+    stats = None
+    if config.obs_norm:  # until the first update: mean 0, variance 1
+        stats = dict(count=jnp.zeros((), jnp.float32), mean=jnp.zeros(obs_dim), var=jnp.ones(obs_dim))
     return AgentState(
         actor=actor_params, critic=critic_params, target_critic=critic_params, log_alpha=log_alpha,
         actor_opt=tx.init(actor_params), critic_opt=tx.init(critic_params), alpha_opt=tx.init(log_alpha),
-        step=jnp.zeros((), jnp.int32), config=config, spec=spec,
+        step=jnp.zeros((), jnp.int32), obs_stats=stats, config=config, spec=spec,
     )
 
 
 def sequence_length(config: Config) -> int:
-    return 2
+    return config.n_step + 1
 
 
 def batch_size(config: Config) -> int:
@@ -149,7 +190,7 @@ def _sample_action(actor, params, obs, key):
 
 def act(state: AgentState, carry, obs, first, key, explore: bool):
     actor, _ = _nets(state.config, state.spec.action_size)
-    obs = _flat_obs(obs)
+    obs = normalize(state.obs_stats, _flat_obs(obs))
     if explore:
         action, _ = _sample_action(actor, state.actor, obs, key)
     else:
@@ -158,17 +199,27 @@ def act(state: AgentState, carry, obs, first, key, explore: bool):
     return action, carry
 
 
-def _transitions(batch):
-    """Replay sequences of length 2 -> one-step transitions."""
+def transitions(batch, gamma: float):
+    """Replay sequences [n + 1, B] -> n-step transitions.
+
+    Row k holds the reward and terminal flag of arriving at obs[k], and mask[k] = 1 while row k is in
+    the episode of row 0 (masks only fall). The target bootstraps from the last row m in the episode:
+    reward = sum_{k=1..m} gamma^(k-1) reward[k], discount = gamma^m (1 - terminal[m]).
+    """
+    obs = batch["obs"]["state"] if isinstance(batch["obs"], dict) else batch["obs"]
+    mask = batch["mask"][1:]  # [n, B]
+    n = mask.shape[0]
+    powers = gamma ** jnp.arange(n, dtype=jnp.float32)[:, None]
+    last = jnp.maximum(jnp.sum(mask, 0).astype(jnp.int32), 1)  # m: [B]
+    next_obs = jnp.take_along_axis(obs, last[None, :, None], 0)[0]
+    terminal = jnp.take_along_axis(batch["terminal"], last[None], 0)[0]
     return dict(
-        obs=_flat_obs(batch["obs"][0]) if not isinstance(batch["obs"], dict) else _flat_obs(
-            jax.tree.map(lambda x: x[0], batch["obs"])),
-        next_obs=_flat_obs(batch["obs"][1]) if not isinstance(batch["obs"], dict) else _flat_obs(
-            jax.tree.map(lambda x: x[1], batch["obs"])),
+        obs=_flat_obs(obs[0]),
+        next_obs=_flat_obs(next_obs),
         action=batch["action"][0],
-        reward=batch["reward"][1],
-        discount=1.0 - batch["terminal"][1],
-        weight=batch["mask"][1],
+        reward=jnp.sum(powers * mask * batch["reward"][1:], 0),
+        discount=gamma ** last.astype(jnp.float32) * (1.0 - terminal),
+        weight=mask[0],
     )
 
 
@@ -179,7 +230,7 @@ def critic_loss(critic_params, state: AgentState, tr, key):
     tq1, tq2 = critic.apply(state.target_critic, tr["next_obs"], next_action)
     alpha = jnp.exp(state.log_alpha)
     target_v = jnp.minimum(tq1, tq2) - alpha * next_log_prob
-    target = jax.lax.stop_gradient(tr["reward"] + cfg.gamma * tr["discount"] * target_v)
+    target = jax.lax.stop_gradient(tr["reward"] + tr["discount"] * target_v)
     q1, q2 = critic.apply(critic_params, tr["obs"], tr["action"])
     w = tr["weight"]
     loss = jnp.sum(w * ((q1 - target) ** 2 + (q2 - target) ** 2)) / jnp.maximum(w.sum(), 1.0)
@@ -206,7 +257,10 @@ def alpha_loss(log_alpha, state: AgentState, entropy):
 def update(state: AgentState, batch, key):
     cfg = state.config
     tx = _optimizer(cfg)
-    tr = _transitions(batch)
+    tr = transitions(batch, cfg.gamma)
+    stats = update_stats(state.obs_stats, tr["obs"], tr["weight"])
+    tr = dict(tr, obs=normalize(stats, tr["obs"]), next_obs=normalize(stats, tr["next_obs"]))
+    state = state.replace(obs_stats=stats)
     k_critic, k_actor = jax.random.split(key)
 
     grads, metrics = jax.grad(critic_loss, has_aux=True)(state.critic, state, tr, k_critic)
