@@ -144,6 +144,9 @@ def check_sizes(train: TrainConfig, module, agent_config, action_repeat: int = 1
     batch = module.batch_size(agent_config)
     if batch < 1:
         raise ConfigError(f"batch size {batch} must be >= 1")
+    if not 0 <= train.demo_envs < train.num_envs:
+        raise ConfigError(f"train.demo_envs={train.demo_envs} is not valid; valid choices: 0 to train.num_envs - 1 "
+                          f"({train.num_envs - 1}), so that at least one env runs the agent")
 
 
 def check_replay(train: TrainConfig, module, agent_config, action_repeat: int):

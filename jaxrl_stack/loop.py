@@ -44,6 +44,9 @@ class TrainConfig:
     save_state_every: int = 1
     """With save_state: save after every this many evaluations, and always when the run stops at
     its time limit (`--time-limit`); 0 saves only then (a pixel replay takes seconds to write)."""
+    demo_envs: int = 0
+    """Training envs that act with the env's scripted oracle for the whole run (stack only), so that
+    demo_envs / num_envs of the replay's rows are demonstrations; evaluation uses the agent alone."""
 
 
 @struct.dataclass
@@ -84,7 +87,9 @@ def _row(obs, action, env_state):
     return dict(obs=obs, action=action, reward=env_state.reward, terminal=terminal, first=env_state.info["first"])
 
 
-def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
+def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, demo_act=None) -> Program:
+    """eval_env: the env that evaluation runs on (default `env`), e.g. without a training curriculum.
+    demo_act: (obs [N, ...], key) -> actions [N, A], the scripted policy of the first cfg.demo_envs envs."""
     import envs as envs_pkg
 
     spec = spec or envs_pkg.spec(env)
@@ -105,6 +110,11 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
     reset = jax.vmap(env.reset)
     has_success = "success" in jax.eval_shape(env.reset, jax.random.PRNGKey(0)).metrics
     step_env = envs_pkg.batch_step(env)  # resets computed only when some env needs one
+    eval_env = env if eval_env is None else eval_env
+    eval_reset, eval_step = jax.vmap(eval_env.reset), envs_pkg.batch_step(eval_env)
+    if cfg.demo_envs and demo_act is None:
+        raise ValueError("train.demo_envs > 0 needs a scripted policy (demo_act)")
+    is_demo = jnp.arange(n) < cfg.demo_envs  # [N]
 
     def init(key):
         k_agent, k_env, k_carry = jax.random.split(key, 3)
@@ -146,6 +156,8 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
             return a, actor
 
         action, actor = jax.lax.cond(warm, random, policy, None)
+        if cfg.demo_envs:
+            action = jnp.where(is_demo[:, None], demo_act(env_state.obs, k_random), action)
         replay = rb.add(carry.replay, _row(env_state.obs, action, env_state))
         env_state = step_env(env_state, action)
         ep_ret = carry.episode_return * (1.0 - env_state.info["first"]) + env_state.reward
@@ -176,13 +188,13 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None) -> Program:
         """Returns [M] and successes [M] of eval_episodes episodes, from one reset of M envs."""
         m = cfg.eval_episodes
         k_env, key = jax.random.split(key)
-        state = reset(jax.random.split(k_env, m))
+        state = eval_reset(jax.random.split(k_env, m))
         actor = agent.init_carry(agent_state, m)
 
         def body(c, k):
             state, actor, total, alive = c
             action, actor = agent.act(agent_state, actor, state.obs, state.info["first"], k, explore)
-            state = step_env(state, action)
+            state = eval_step(state, action)
             total = total + alive * state.reward
             out = state.metrics.get("success", jnp.zeros(m)) * alive * state.done
             alive = alive * (1.0 - state.done)

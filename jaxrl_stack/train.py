@@ -62,8 +62,20 @@ def build(run: RunConfig):
     module = agents.get(run.agent)
     spec = envs.spec(env)
     check_replay(run.train, module, run.agent_config, spec.action_repeat)
-    program = loop.build(env, module, run.agent_config, run.train, spec=spec)
+    program = loop.build(env, module, run.agent_config, run.train, spec=spec, demo_act=demo_policy(run, spec))
     return env, module, spec, program
+
+
+def demo_policy(run: RunConfig, spec):
+    """The scripted oracle as (obs, key) -> actions for train.demo_envs, or None when there are none."""
+    if not run.train.demo_envs:
+        return None
+    oracle = agents.get("oracle")
+    try:
+        state = oracle.init(jax.random.PRNGKey(0), spec, oracle.Config())
+    except ValueError as e:
+        raise ConfigError(f"train.demo_envs={run.train.demo_envs} needs the env's scripted oracle: {e}") from None
+    return lambda obs, key: oracle.act(state, (), obs, None, key, False)[0]
 
 
 STATE_FILE = "state.npz"

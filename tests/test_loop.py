@@ -303,3 +303,32 @@ def test_an_agent_that_crosses_episodes_gets_such_samples(monkeypatch):
         program = loop.build(env, agent, AGENT_CFG, CFG)
         jax.eval_shape(program.chunk, jax.eval_shape(program.init, jax.random.PRNGKey(0)))
         assert seen and set(seen) == {crosses}
+
+
+def test_demo_envs_act_with_the_scripted_policy_and_store_rows_like_the_agent():
+    env = envs.make("toy_point", episode_length=20)
+    cfg = dataclasses.replace(CFG, demo_envs=1)
+    demo = lambda obs, key: jax.numpy.full((obs.shape[0], 1), 0.5)  # noqa: E731
+    program = loop.build(env, sac, AGENT_CFG, cfg, demo_act=demo)
+    carry = jax.jit(program.init)(jax.random.PRNGKey(0))
+    carry, _ = jax.jit(program.chunk)(carry)
+    data = jax.device_get(carry.replay.data)
+    rows = int(carry.replay.size)
+    np.testing.assert_array_equal(data["action"][:rows, 0], 0.5)  # env 0: the demonstrator, warm-up included
+    assert not np.allclose(data["action"][:rows, 1], 0.5)  # env 1: the agent (random while warming up)
+    # The demonstrator's rows line up as the agent's do: obs[t+1] follows obs[t] under action[t] (toy dynamics).
+    obs, first = data["obs"][:rows, 0], data["first"][:rows, 0]
+    cont = first[1:] == 0
+    vel = obs[:-1, 1] + 0.1 * 0.5
+    np.testing.assert_allclose(obs[1:, 1][cont], vel[cont], rtol=1e-5)
+    np.testing.assert_allclose(data["reward"][1:rows, 0][cont], np.maximum(1 - np.abs(obs[1:, 0]), 0)[cont], rtol=1e-5)
+
+
+def test_demo_envs_need_an_oracle_and_an_agent_env():
+    from jaxrl_stack.config import ConfigError
+
+    with pytest.raises(ConfigError, match="train.demo_envs=4"):
+        resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "4"})
+    run = resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "1"})
+    with pytest.raises(ConfigError, match="scripted oracle"):
+        train.build(run)
