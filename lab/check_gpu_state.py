@@ -1,9 +1,15 @@
-"""experiments/gpu_state.sh: unfinished saved runs leave one machine in pieces and continue on the next."""
+"""Self-check of lab/gpu_state.sh: unfinished saved runs leave one machine in pieces and continue on the next.
+
+    python lab/check_gpu_state.py
+
+Not a library test (pytest collects tests/ only): it checks an operational script of one GPU setup.
+"""
 import os
 import subprocess
+import tempfile
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "gpu_state.sh"
+SCRIPT = Path(__file__).resolve().parent / "gpu_state.sh"
 
 
 def _sh(*args):
@@ -21,7 +27,7 @@ def _run(root, name, state_bytes, finished=False):
     return d
 
 
-def test_pack_returns_unfinished_runs_in_pieces_and_unpack_keeps_warm_copies(tmp_path):
+def check_pack_returns_unfinished_runs_in_pieces_and_unpack_keeps_warm_copies(tmp_path):
     runs = tmp_path / "machine_a"
     _run(runs, "unfinished", 40_000)
     _run(runs, "finished", 40_000, finished=True)
@@ -46,7 +52,7 @@ def test_pack_returns_unfinished_runs_in_pieces_and_unpack_keeps_warm_copies(tmp
     assert (newer / "state.npz").stat().st_size == 10
 
 
-def test_pack_splits_large_states_and_refuses_over_the_total(tmp_path):
+def check_pack_splits_large_states_and_refuses_over_the_total(tmp_path):
     runs = tmp_path / "runs"
     _run(runs, "big", 20 * 2**20)  # random bytes do not compress: two 15 MiB pieces
     out = tmp_path / "out"
@@ -61,3 +67,11 @@ def test_pack_splits_large_states_and_refuses_over_the_total(tmp_path):
     refused = tmp_path / "refused"
     assert "not returned" in _sh("pack", runs, refused, 60_000_000, 1_000_000)
     assert not refused.exists()
+
+
+if __name__ == "__main__":
+    for check in (check_pack_returns_unfinished_runs_in_pieces_and_unpack_keeps_warm_copies,
+                  check_pack_splits_large_states_and_refuses_over_the_total):
+        with tempfile.TemporaryDirectory() as tmp:
+            check(Path(tmp))
+        print(f"ok  {check.__name__}")

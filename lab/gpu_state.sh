@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Saved training runs, carried from one device machine to the next.
-#   bash experiments/gpu_state.sh pack RUNS_DIR OUT_DIR [MAX_STATE_BYTES] [MAX_TOTAL_BYTES]
+#   bash lab/gpu_state.sh pack RUNS_DIR OUT_DIR [MAX_STATE_BYTES] [MAX_TOTAL_BYTES]
 #     the unfinished runs of RUNS_DIR (a state.npz, no final.json) whose state.npz has at most
 #     MAX_STATE_BYTES (60 MB) go, as one .tar.gz of at most MAX_TOTAL_BYTES (40 MB), into
 #     OUT_DIR/state_part_* pieces of 15 MiB (a device call returns files of up to 16 MiB)
-#   bash experiments/gpu_state.sh unpack STATE_DIR RUNS_DIR
+#   bash lab/gpu_state.sh unpack STATE_DIR RUNS_DIR
 #     puts the runs of STATE_DIR/state_part_* into RUNS_DIR, except those RUNS_DIR already saved
 #     (a warm machine's own copy of a run is at least as recent as the one it returned)
 set -euo pipefail
@@ -40,6 +40,6 @@ case $cmd in
       else rm -rf "${runs:?}/$name"; mv "$d" "$runs/" && echo "state: unpacked $name"; fi
     done
     rm -rf "$tmp" ;;
-  *) echo "usage: gpu_state.sh pack RUNS_DIR OUT_DIR [MAX_STATE_BYTES] [MAX_TOTAL_BYTES] | unpack STATE_DIR RUNS_DIR" >&2
+  *) echo "usage: lab/gpu_state.sh pack RUNS_DIR OUT_DIR [MAX_STATE_BYTES] [MAX_TOTAL_BYTES] | unpack STATE_DIR RUNS_DIR" >&2
      exit 2 ;;
 esac
