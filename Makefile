@@ -47,7 +47,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest tests $(ARGS)
 
 lint: $(STAMP)
-	$(BIN)/python -m compileall -q jaxrl_stack envs experiments tests
+	$(BIN)/python -m compileall -q jaxrl_stack envs experiments tests lab
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
