@@ -103,8 +103,7 @@ class Config:
     """Global gradient-norm clip of every optimiser (0: off, as in the paper)."""
     conv_dtype: str = "float32"
     """Compute type of the conv encoder and decoder, float32 or bfloat16; parameters, optimisers and
-    everything after the convolutions stay float32. At the paper's sizes bfloat16 measured slower
-    per update on an H200 (experiments/RESULTS.md, "bfloat16 convolutions")."""
+    everything after the convolutions stay float32 (speeds: docs/results/slac.md, "Update speed")."""
 
     cross_episodes: bool = False
     """Let replay sequences run on into the next episode, as the official replay does (see the
@@ -113,8 +112,7 @@ class Config:
     decoder_upsample: str = "subpixel"
     """How the decoder's stride-2 layers are computed: "subpixel" (networks.SubpixelConvTranspose)
     or "transpose" (flax's ConvTranspose, on a zero-dilated input). Same parameters and function;
-    at the paper's sizes "subpixel" made the whole update 1.96x faster on an H100
-    (experiments/RESULTS.md, "Sub-pixel decoder")."""
+    speeds in docs/results/slac.md, "Update speed"."""
 
     def __post_init__(self):
         if self.conv_dtype not in CONV_DTYPES:
