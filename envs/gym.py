@@ -1,4 +1,4 @@
-"""Any registered env as a Gymnasium vector env: numpy in and out, for SB3, CleanRL or torch code.
+"""Any registered env as a Gymnasium vector env: numpy in and out, for code written against Gymnasium's vector API.
 
     from envs.gym import make_vec
     vec = make_vec("stack", num_envs=256, triplet=2)        # env options as keywords

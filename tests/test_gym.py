@@ -63,6 +63,9 @@ def test_gymnasium_checks_and_the_vector_contract():
             assert not (terminated & truncated).any()
             assert set(infos) == {"position"} and infos["position"].shape == (3,)
         assert first[4][3].all()  # the time limit of 4 steps truncates every env
+        vec.step(actions[0].astype(np.float64))  # Gymnasium users pass any float dtype
+        # One compiled program each for reset and step, whatever was passed in.
+        assert vec._reset_fn._cache_size() == 1 and vec._step_fn._cache_size() == 1
     # Every call returns fresh buffers: modifying one result never changes another.
     returned = [(call[0], call[-1]) for call in first]
     for one, other in combinations(returned, 2):
