@@ -23,11 +23,12 @@ Gymnasium conventions, and how ours map onto them:
   * `terminated` is `done` without `info["truncation"]` (a true end: no
     bootstrap); `truncated` is `info["truncation"]` (the time limit).
   * `infos` is a dict of arrays with a leading env axis: the env's metrics
-    (for stack its reward stages, for locomotion Playground's reward terms).
+    (for stack its stage, grasp and success; for some locomotion tasks
+    Playground's reward terms, for others none).
   * Seeding: `reset(seed=s)` restarts the key chain at `jax.random.PRNGKey(s)`;
     every reset then draws `key, sub = split(key)` and starts env i from
     `jax.vmap(env.reset)(split(sub, num_envs))[i]`, so a JAX user reproduces a
-    Gymnasium rollout exactly. `reset()` without a seed continues the chain
+    Gymnasium rollout. `reset()` without a seed continues the chain
     (and a first unseeded reset draws its seed from `np_random`).
   * `render()` (with `render_mode="rgb_array"`) returns a tuple of uint8
     `[height, width * cameras, 3]` frames, one per env, of the current states,
