@@ -94,7 +94,8 @@ def write_video(path, env, states, fps: float | None = None, cameras=None, heigh
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".mp4" and has_mp4_encoder():
-        imageio.mimwrite(path, list(frames), fps=fps, macro_block_size=1)
+        even = frames[:, : frames.shape[1] // 2 * 2, : frames.shape[2] // 2 * 2]  # H.264 needs even sides
+        imageio.mimwrite(path, list(even), fps=fps, macro_block_size=1)
         return path
     path = path.with_suffix(".gif")
     imageio.mimwrite(path, list(frames), duration=1000.0 / fps, loop=0)

@@ -164,7 +164,7 @@ def _eval(args):
     if not ckpt.exists():
         raise ConfigError(f"no checkpoint in {run_dir}")
     state = checkpoint.restore(ckpt, state)
-    train_cfg = dataclasses.replace(run.train, eval_episodes=args.episodes)
+    train_cfg = dataclasses.replace(run.train, eval_episodes=args.episodes, demo_envs=0)  # the agent alone
     program = loop.build(env, module, agent_config, train_cfg, spec=spec)
     out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(cfg["seed"] + 20_000)))
     result = {k: float(v) for k, v in out.items()}
