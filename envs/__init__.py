@@ -51,6 +51,16 @@ def options(name: str) -> dict:
     return {p.name: p.default for p in sig.parameters.values() if p.default is not inspect.Parameter.empty}
 
 
+def option_docs(name: str) -> dict:
+    """{option: one-line description} for the env's options: the factory's `option_docs`, else the
+    OPTION_DOCS mapping beside it in its module ("" for an option without one)."""
+    fac = factory(name)
+    docs = getattr(fac, "option_docs", None)
+    if docs is None:
+        docs = getattr(inspect.getmodule(fac), "OPTION_DOCS", {})
+    return {k: docs.get(k, "") for k in options(name)}
+
+
 def make(name: str, **overrides):
     valid = options(name)
     for key in overrides:

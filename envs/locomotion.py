@@ -25,6 +25,13 @@ TASKS = {
 
 EPISODE_STEPS = 1000  # DM-Control: 1000 control steps per episode
 
+OPTION_DOCS = {
+    "action_repeat": "Control steps per agent step, with the action held; 0 takes the task's usual repeat "
+                     "(8 cartpole, 4 cheetah, 2 the others).",
+    "episode_steps": "Control steps per episode before action repeat (DM-Control: 1000); a multiple of the "
+                     "action repeat.",
+}
+
 
 class Playground:
     """Adapter from a Playground MjxEnv to our State (same field names)."""

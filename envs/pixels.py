@@ -40,6 +40,19 @@ from envs.camera import Renderer
 STACK_CAMERAS = ("front_left", "front_right")
 STACK_VIEWS = ("side_by_side", "channels")
 
+OPTION_DOCS = {
+    "size": "Image height and width in pixels (at least 8; even for the side_by_side view).",
+    "view": "How the stack's two front cameras form one image: side_by_side (pooled to size x size) or "
+            "channels (size x size x 6).",
+    "camera": "Camera index in the task's XML; 0 is the DM-Control pixel benchmarks' camera.",
+    "include_state": "Also observe the env's state vector, as obs['state'] beside obs['pixels'].",
+    "pool": "side_by_side: render each camera at full width and average column pairs (False: half width, "
+            "half the rays).",
+    "supersample": "Rays per pixel side (1-4), averaged: anti-aliasing at supersample^2 times the rays.",
+    "action_repeat": "Control steps per agent step, with the action held; 0 takes the task's usual repeat.",
+    "episode_steps": "Control steps per episode before action repeat (DM-Control: 1000).",
+}
+
 
 class Pixels(core.Wrapper):
     """Replaces the observation with rendered pixels (and optionally the state vector).
@@ -182,6 +195,13 @@ class _Factory:
 
     def __call__(self, **options):
         return self._fn(**self._fixed, **options)
+
+    @property
+    def option_docs(self) -> dict:
+        """OPTION_DOCS of this module for the options of its own, the underlying env's for the rest."""
+        own = set(inspect.signature(self._fn).parameters)
+        underlying = getattr(inspect.getmodule(self._underlying()), "OPTION_DOCS", {})
+        return {**underlying, **{k: v for k, v in OPTION_DOCS.items() if k in own}}
 
 
 def _stack_make():

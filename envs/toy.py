@@ -34,7 +34,14 @@ class PointMass:
         return state.replace(data=data, obs=data, reward=reward, done=done, metrics={"position": pos})
 
 
+OPTION_DOCS = {
+    "episode_length": "Agent steps per episode before truncation.",
+    "action_repeat": "Physics steps per agent step, with the action held and the rewards summed.",
+}
+
+
 def make(episode_length: int = 50, action_repeat: int = 1):
+    """A point mass on a line, driven to 0: a tiny pure-JAX env for tests and debugging agents."""
     if episode_length < 1:
         raise ValueError(f"episode_length={episode_length} must be >= 1")
     return core.wrap(PointMass(), episode_length=episode_length, action_repeat=action_repeat)

@@ -84,6 +84,12 @@ from envs import core
 
 TRIPLET_CHOICES = (1, 2, 3, 4, 5)
 
+OPTION_DOCS = {
+    "triplet": "Which RGB-Stacking triplet of red / green / blue objects to stack (shapes in envs.stack).",
+    "episode_steps": "Control steps (20 Hz) per episode; episodes end only by this truncation.",
+    "sparse": "Reward 1 per step while stacked (the success metric) instead of the staged reward in [0, 1].",
+}
+
 
 def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False):
     """The wrapped stacking env (20 Hz control, no action repeat)."""
