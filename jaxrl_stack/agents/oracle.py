@@ -38,7 +38,7 @@ class AgentState:
 
 
 def _state_obs(obs):
-    return obs["state"] if isinstance(obs, dict) else obs
+    return obs.get("state") if isinstance(obs, dict) else obs
 
 
 def init(key, spec, config: Config) -> AgentState:
