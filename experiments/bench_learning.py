@@ -62,14 +62,13 @@ def worker(args, rest):
     import jax
 
     from jaxrl_stack import train
-    from jaxrl_stack.cli import _saved_config, _split_overrides
-    from jaxrl_stack.config import from_json, resolve
+    from jaxrl_stack.config import load_run_config, parse_overrides, resolve
 
     resume = args.resume and (Path(args.run_dir) / train.STATE_FILE).exists()
     if resume:  # the saved run's own configuration
-        run = from_json(_saved_config(Path(args.run_dir), "--resume"))
+        run = load_run_config(args.run_dir)
     else:
-        overrides = _split_overrides(rest)
+        overrides = parse_overrides(rest)
         overrides.update({"train.num_envs": args.num_envs[0], "train.total_steps": args.total_steps,
                           "train.checkpoint": False})
         if args.updates_per_step:

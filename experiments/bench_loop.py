@@ -24,8 +24,7 @@ import jax.numpy as jnp
 
 import envs
 from jaxrl_stack import agents, loop
-from jaxrl_stack.cli import _split_overrides
-from jaxrl_stack.config import resolve
+from jaxrl_stack.config import parse_overrides, resolve
 
 
 def env_rate(env, num_envs, steps, repeats=3):
@@ -92,7 +91,7 @@ def main():
     p.add_argument("--preset", default="cpu")
     p.add_argument("--env-only", action="store_true")
     args, rest = p.parse_known_args()
-    overrides = _split_overrides(rest)
+    overrides = parse_overrides(rest)
     for n in args.num_envs:
         run = resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}), profile=args.preset)
         env = envs.make(run.env, **run.env_options)

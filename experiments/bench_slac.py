@@ -30,8 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxrl_stack import replay as rb
-from jaxrl_stack.cli import _split_overrides
-from jaxrl_stack.config import resolve
+from jaxrl_stack.config import parse_overrides, resolve
 from jaxrl_stack.train import build, compile_side_by_side
 
 
@@ -60,7 +59,7 @@ def main():
                    help="environment steps at which the summary reports the eval return")
     args, rest = p.parse_known_args()
     start = time.perf_counter()
-    overrides = _split_overrides(rest)
+    overrides = parse_overrides(rest)
     if args.pretrain_steps is not None:
         overrides["agent.pretrain_steps"] = args.pretrain_steps
     if args.total_steps is not None:

@@ -42,8 +42,7 @@ import optax
 from envs.core import EnvSpec
 from jaxrl_stack import networks
 from jaxrl_stack.agents import slac
-from jaxrl_stack.cli import _split_overrides
-from jaxrl_stack.config import resolve
+from jaxrl_stack.config import parse_overrides, resolve
 
 # Instructions that run no kernel of their own: views, tuples and control flow.
 _FREE = {"parameter", "get-tuple-element", "tuple", "bitcast", "constant", "while", "conditional", "call",
@@ -170,7 +169,7 @@ def main():
     p.add_argument("--small", action="store_true", help="shrunk model and 32x32 images")
     p.add_argument("--breakdown", action="store_true", help="time the parts of the model update (see above)")
     args, rest = p.parse_known_args()
-    extra = _split_overrides(rest)  # --agent.NAME VALUE, for every setting (e.g. --agent.cross_episodes true)
+    extra = parse_overrides(rest)  # --agent.NAME VALUE, for every setting (e.g. --agent.cross_episodes true)
     size, action_size = (32, 6) if args.small else (64, 6)
     profile = "cpu" if args.small else "gpu"  # the presets' agent sizes: shrunk, or the paper's
     spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((size, size, 3), jnp.uint8)}, action_size=action_size,

@@ -1,7 +1,12 @@
 """Resolving a run's configuration: presets, overrides, types and the checks made before compiling."""
 from __future__ import annotations
 
+import ast
 import dataclasses
+import importlib.resources
+import inspect
+import json
+import textwrap
 import tomllib
 import typing
 from pathlib import Path
@@ -10,7 +15,6 @@ import envs
 from jaxrl_stack import agents
 from jaxrl_stack.loop import TrainConfig
 
-PRESETS_DIR = Path(__file__).resolve().parent.parent / "experiments" / "presets"
 PROFILES = ("cpu", "gpu")
 
 
@@ -49,27 +53,115 @@ def _parse(text, default, where: str):
 
 
 def _apply(obj_fields: dict, overrides: dict, group: str, owner: str):
+    """Fields with overrides {name: (raw value, where it was set or "")} applied and typed."""
     out = dict(obj_fields)
-    for key, raw in overrides.items():
+    for key, (raw, where) in overrides.items():
+        at = f"{where}: " if where else ""
         if key not in obj_fields:
-            raise ConfigError(f"unknown option {group}.{key} for {owner}; valid options: {', '.join(sorted(obj_fields))}")
-        out[key] = _parse(raw, obj_fields[key], f"{group}.{key}")
+            raise ConfigError(f"{at}unknown option {group}.{key} for {owner}; "
+                              f"valid options: {', '.join(sorted(obj_fields)) or '(none)'}")
+        try:
+            out[key] = _parse(raw, obj_fields[key], f"{group}.{key}")
+        except ConfigError as e:
+            raise ConfigError(f"{at}{e}") from None
     return out
 
 
-def load_preset(agent: str, env: str, profile: str, presets_dir: Path = PRESETS_DIR) -> dict:
-    """Merges `[default.<profile>]` and `[<env>.<profile>]` of experiments/presets/<agent>.toml."""
+def parse_overrides(argv: list[str]) -> dict:
+    """["--agent.lr", "3e-4", "--train.num_envs=4"] -> {"agent.lr": "3e-4", "train.num_envs": "4"}.
+
+    The values stay strings; `resolve` types them. Anything else is a one-line ConfigError.
+    """
+    overrides = {}
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if not arg.startswith("--") or "." not in arg:
+            raise ConfigError(f"unrecognised argument {arg!r}; options are --agent.NAME, --env.NAME, --train.NAME "
+                              f"or the flags listed by --help")
+        key, eq, value = arg[2:].partition("=")
+        if not eq:
+            if i + 1 >= len(argv):
+                raise ConfigError(f"option --{key} needs a value")
+            value = argv[i + 1]
+            i += 1
+        overrides[key] = value
+        i += 1
+    return overrides
+
+
+def compile_cache(path) -> Path:
+    """Turns on JAX's persistent compilation cache in `path` (created if missing): a later process that
+    compiles the same program with the same shapes loads it instead. Every program is kept, however
+    fast it compiled or small it is, so CPU runs are cached too. Call it before anything is compiled."""
+    import jax
+
+    path = Path(path).expanduser()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"compile cache {path}: {e.strerror or e}") from None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path
+
+
+def presets_dir():
+    """The folder of preset files shipped inside the package (jaxrl_stack/presets/<agent>.toml)."""
+    return importlib.resources.files("jaxrl_stack") / "presets"
+
+
+def load_preset(agent: str, env: str, profile: str, presets=None) -> dict:
+    """Merges `[default.<profile>]` and `[<env>.<profile>]` of the package's presets/<agent>.toml.
+
+    Returns {"train.num_envs": (16, "preset file sac.toml [default.gpu]"), ...}: each value with where
+    it was set, so that a bad entry is reported with its file and section. An agent without a preset file has no
+    presets. `presets` is another folder of such files (for tests); by default the package's own.
+    """
     if profile not in PROFILES:
         raise ConfigError(f"unknown preset {profile!r}; valid presets: {', '.join(PROFILES)}")
-    path = Path(presets_dir) / f"{agent}.toml"
-    if not path.exists():
+    folder = presets_dir() if presets is None else Path(presets)
+    if not folder.is_dir():  # an install without its package data would otherwise train without presets
+        raise ConfigError(f"no presets folder {folder}; reinstall the package (pip install .) to get it back")
+    path = folder / f"{agent}.toml"
+    if not path.is_file():
         return {}
-    with open(path, "rb") as f:
-        table = tomllib.load(f)
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"preset file {path.name}: {e}") from None
+    known = {"default", *envs.names()}
+    for section, body in table.items():
+        if section not in known or not isinstance(body, dict):
+            raise ConfigError(f"preset file {path.name}: unknown section [{section}]; "
+                              f"sections are [default.PROFILE] or [ENV.PROFILE] with ENV one of the envs")
+        for sub in body:
+            if sub not in PROFILES or not isinstance(body[sub], dict):
+                raise ConfigError(f"preset file {path.name}: unknown section [{section}.{sub}]; "
+                                  f"valid profiles: {', '.join(PROFILES)}")
     merged = {}
     for section in ("default", env):
-        merged.update(table.get(section, {}).get(profile, {}))
+        for key, value in table.get(section, {}).get(profile, {}).items():
+            merged[key] = (value, f"preset file {path.name} [{section}.{profile}]")
     return merged
+
+
+def field_docs(cls) -> dict:
+    """{field: docstring} of a dataclass, read from the string literal under each field in its source
+    (how the Config and TrainConfig fields are documented); "" for a field without one."""
+    docs = {}
+    for klass in reversed(cls.__mro__):  # fields inherited from a base dataclass keep its docs
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))  # dedent: a class defined in a block
+        except (OSError, TypeError, SyntaxError):  # a builtin, or no source shipped
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for node, after in zip(body, body[1:]):
+            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(after, ast.Expr)
+                    and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str)):
+                docs[node.target.id] = " ".join(after.value.value.split())
+    return {f.name: docs.get(f.name, "") for f in dataclasses.fields(cls)}
 
 
 @dataclasses.dataclass
@@ -86,24 +178,28 @@ class RunConfig:
                     agent_config=dataclasses.asdict(self.agent_config), train=dataclasses.asdict(self.train))
 
 
-def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, profile: str = "cpu",
-            presets_dir: Path = PRESETS_DIR) -> RunConfig:
+def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, profile: str | None = "cpu",
+            presets=None) -> RunConfig:
     """Builds the full config from preset + overrides {"agent.lr": "3e-4", "train.num_envs": 4, ...}.
 
-    Every check that a user can fail happens here, before anything is compiled.
+    `profile` picks the preset profile (PROFILES); None applies no preset. Every check that a user
+    can fail happens here, before anything is compiled: option names and types, the values that the
+    agent's Config and the env's factory refuse, the replay's sizes, and whether the agent can use
+    the env's observations (the env is built and the agent's init traced, not compiled).
     """
     if env not in envs.names():
         raise ConfigError(f"unknown env {env!r}; valid envs: {', '.join(envs.names())}")
     if agent not in agents.names():
         raise ConfigError(f"unknown agent {agent!r}; valid agents: {', '.join(agents.names())}")
-    merged = load_preset(agent, env, profile, presets_dir)
-    merged.update(overrides or {})
+    merged = load_preset(agent, env, profile, presets) if profile is not None else {}
+    merged.update({k: (v, "") for k, v in (overrides or {}).items()})
     groups = {"agent": {}, "env": {}, "train": {}}
-    for key, value in merged.items():
+    for key, (value, where) in merged.items():
         group, _, name = key.partition(".")
         if group not in groups or not name:
-            raise ConfigError(f"unknown option {key!r}; options are agent.NAME, env.NAME or train.NAME")
-        groups[group][name] = value
+            at = f"{where}: " if where else ""
+            raise ConfigError(f"{at}unknown option {key!r}; options are agent.NAME, env.NAME or train.NAME")
+        groups[group][name] = (value, where)
 
     module = agents.get(agent)
     agent_defaults = {f.name: getattr(module.Config(), f.name) for f in dataclasses.fields(module.Config)}
@@ -121,16 +217,81 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
     train_defaults = dataclasses.asdict(TrainConfig())
     train = TrainConfig(**_apply(train_defaults, groups["train"], "train", "training"))
     check_sizes(train, module, agent_config)
+    spec = check_env(env, env_options, agent, agent_config)
+    check_replay(train, module, agent_config, spec.action_repeat)
     return RunConfig(env=env, agent=agent, seed=int(seed), env_options=env_options, agent_config=agent_config,
                      train=train)
 
 
+def check_env(env: str, env_options: dict, agent: str, agent_config):
+    """Builds the env (its factory checks its options) and traces the agent's init on the env's spec,
+    which is where an agent refuses observations it cannot use; returns the spec. Nothing is compiled."""
+    import jax
+
+    try:
+        spec = envs.spec(envs.make(env, **env_options))
+    except ValueError as e:  # the factory refuses a value
+        raise ConfigError(f"env {env!r}: {e}") from None
+    module = agents.get(agent)
+    try:
+        jax.eval_shape(lambda key: module.init(key, spec, agent_config), jax.random.PRNGKey(0))
+    except ValueError as e:
+        raise ConfigError(f"agent {agent!r} on env {env!r}: {e}") from None
+    return spec
+
+
 def from_json(cfg: dict) -> RunConfig:
-    """The RunConfig that a run folder's config.json was written from."""
+    """The RunConfig that a run folder's config.json was written from, taken as it is (unchecked)."""
     module = agents.get(cfg["agent"])
     agent_config = module.Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["agent_config"].items()})
     return RunConfig(env=cfg["env"], agent=cfg["agent"], seed=int(cfg["seed"]), env_options=dict(cfg["env_options"]),
                      agent_config=agent_config, train=TrainConfig(**cfg["train"]))
+
+
+RUN_CONFIG = "config.json"
+
+
+def read_run_json(run_dir) -> dict:
+    """A run folder's config.json as saved, or a one-line ConfigError saying what is wrong with the folder."""
+    run_dir = Path(run_dir)
+    path = run_dir / RUN_CONFIG
+    if not run_dir.is_dir():
+        raise ConfigError(f"no run folder {run_dir}; give the folder of a training run")
+    if not path.is_file():
+        raise ConfigError(f"no {RUN_CONFIG} in {run_dir}; give the folder of a training run")
+    try:
+        cfg = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path} is not valid JSON ({e}); is the folder damaged?") from None
+    need = {"env": str, "agent": str, "seed": int, "env_options": dict, "agent_config": dict, "train": dict}
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{path} is not a run's configuration (a JSON object with {', '.join(need)})")
+    for key, kind in need.items():
+        if not isinstance(cfg.get(key), kind) or isinstance(cfg.get(key), bool):
+            raise ConfigError(f"{path} is not a run's configuration: {key!r} is "
+                              f"{'missing' if key not in cfg else repr(cfg[key])}, expected {kind.__name__}")
+    return cfg
+
+
+def load_run_config(run_dir, overrides: dict | None = None) -> RunConfig:
+    """The RunConfig saved in a run folder, checked as `resolve` checks a new run's.
+
+    `overrides` ({"env.triplet": "2"}) change options of the saved config, checked the same way;
+    everything else stays as saved. A missing, damaged or foreign config.json is a one-line
+    ConfigError naming the file.
+    """
+    cfg = read_run_json(run_dir)
+    path = Path(run_dir) / RUN_CONFIG
+    saved = {f"{group}.{name}": value for group, key in (("agent", "agent_config"), ("env", "env_options"),
+                                                         ("train", "train"))
+             for name, value in cfg[key].items()}
+    try:
+        run = resolve(cfg["env"], cfg["agent"], cfg["seed"], saved, profile=None)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    if overrides:
+        run = resolve(cfg["env"], cfg["agent"], cfg["seed"], {**saved, **overrides}, profile=None)
+    return run
 
 
 def check_sizes(train: TrainConfig, module, agent_config, action_repeat: int = 1):
