@@ -5,72 +5,86 @@
     jaxrl-stack sweep --seeds 4 --env cartpole_swingup --agent sac
     jaxrl-stack train --resume runs/x        # continue a run saved with --train.save_state true
     jaxrl-stack train ... --train.save_state true --time-limit 3600   # stop within the hour, resumable
-    jaxrl-stack eval --run-dir runs/x [--video]
+    jaxrl-stack eval --run-dir runs/x [--episodes 50] [--env.triplet 3] [--json] [--video]
+    jaxrl-stack list --agent sac             # every option with its default and what it does
 
 Any agent, env or training option can be overridden with --agent.NAME,
---env.NAME or --train.NAME; `jaxrl-stack list` shows them all.
+--env.NAME or --train.NAME; `jaxrl-stack list` shows them all. Every bad value
+stops with one line, `error: ...`, before anything is compiled.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
+import os
 import sys
+import textwrap
 import time
 from pathlib import Path
 
-from jaxrl_stack.config import ConfigError, PROFILES, from_json, resolve
+from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, field_docs, load_run_config, parse_overrides,
+                                read_run_json, resolve)
+
+COMPILE_CACHE_ENV = "JAXRL_COMPILE_CACHE"
+OPTIONS_HELP = ("options: any --agent.NAME VALUE, --env.NAME VALUE or --train.NAME VALUE; "
+                "`jaxrl-stack list --agent AGENT`, `list --env ENV` and `list --train` show each one "
+                "with its default and what it does.")
 
 
-def _split_overrides(rest: list[str]) -> dict:
-    overrides = {}
-    i = 0
-    while i < len(rest):
-        arg = rest[i]
-        if not arg.startswith("--") or "." not in arg:
-            raise ConfigError(f"unrecognised argument {arg!r}; options are --agent.NAME, --env.NAME, --train.NAME "
-                              f"or the flags listed by --help")
-        key, eq, value = arg[2:].partition("=")
-        if not eq:
-            if i + 1 >= len(rest):
-                raise ConfigError(f"option --{key} needs a value")
-            value = rest[i + 1]
-            i += 1
-        overrides[key] = value
-        i += 1
-    return overrides
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors as one line like every other bad input."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
+def _add_compile_cache(s):
+    s.add_argument("--compile-cache", default=None, metavar="DIR",
+                   help=f"keep compiled programs in DIR, so that the next start with the same shapes skips "
+                        f"compiling (default: ${COMPILE_CACHE_ENV} if set, else off)")
 
 
 def _parser():
-    p = argparse.ArgumentParser(prog="jaxrl-stack", description="Train RL agents compiled with MJX envs.")
+    p = _Parser(prog="jaxrl-stack", description="Train RL agents compiled with MJX envs.")
     sub = p.add_subparsers(dest="command", required=True)
     for name in ("train", "sweep"):
-        s = sub.add_parser(name, help=f"{name} an agent" + (" over several seeds in one program" if name == "sweep" else ""))
+        what = " over several seeds in one program" if name == "sweep" else ""
+        s = sub.add_parser(name, help=f"{name} an agent{what}", epilog=OPTIONS_HELP)
         s.add_argument("--env", default="cartpole_swingup")
         s.add_argument("--agent", default="sac")
         s.add_argument("--seed", type=int, default=0)
         s.add_argument("--total-steps", type=int, default=None, help="environment steps (overrides the preset)")
         s.add_argument("--num-envs", type=int, default=None, help="parallel envs (overrides the preset)")
         s.add_argument("--run-dir", default=None, help="default: runs/ENV-AGENT-sSEED-TIME")
-        s.add_argument("--preset", default="cpu", help=f"preset profile: {', '.join(PROFILES)}")
+        s.add_argument("--preset", default="cpu",
+                       help=f"preset profile: {', '.join(PROFILES)} (jaxrl_stack/presets/AGENT.toml)")
         s.add_argument("--no-progress", action="store_true", help="no progress bar")
         s.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                        help="stop at the last evaluation whose next chunk would end after this many seconds, "
                             "saving state.npz there with --train.save_state true (resume with --resume)")
+        _add_compile_cache(s)
         if name == "sweep":
             s.add_argument("--seeds", type=int, required=True, help="number of seeds, run as one vmapped program")
         else:
             s.add_argument("--resume", default=None, metavar="RUN_DIR",
                            help="continue a run (or sweep) saved with --train.save_state true; "
                                 "its config.json gives every option")
-    e = sub.add_parser("eval", help="evaluate a saved run")
+    e = sub.add_parser("eval", help="evaluate a saved run, on its own env or with env options changed",
+                       epilog="--env.NAME VALUE changes that env option of the run's saved config (e.g. "
+                              "--env.triplet 3); everything else stays as trained. `jaxrl-stack list --env ENV` "
+                              "shows the options.")
     e.add_argument("--run-dir", required=True)
-    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--episodes", type=int, default=10, help="evaluation episodes, run in parallel envs")
+    e.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode")
     e.add_argument("--video-size", type=int, default=256)
-    lst = sub.add_parser("list", help="list envs, agents and their options")
-    lst.add_argument("--env", default=None)
-    lst.add_argument("--agent", default=None)
+    _add_compile_cache(e)
+    lst = sub.add_parser("list", help="list envs and agents, or one's options with defaults and docs")
+    lst.add_argument("--env", default=None, help="the options of this env")
+    lst.add_argument("--agent", default=None, help="the options of this agent")
+    lst.add_argument("--train", action="store_true", help="the training loop's options")
     return p
 
 
@@ -79,33 +93,38 @@ def main(argv=None):
     parser = _parser()
     args, rest = parser.parse_known_args(argv)
     try:
+        if args.command in ("train", "sweep", "eval"):
+            _use_compile_cache(args.compile_cache)
         if args.command in ("train", "sweep"):
             return _train(args, rest)
+        if args.command == "eval":
+            return _eval(args, rest)
         if rest:
             raise ConfigError(f"unrecognised arguments: {' '.join(rest)}")
-        if args.command == "eval":
-            return _eval(args)
         return _list(args)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `jaxrl-stack list | head`: the reader left; nothing is wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
-def _saved_config(run_dir: Path, flag: str) -> dict:
-    """A run folder's config.json, or a one-line error naming the folder."""
-    if not (run_dir / "config.json").exists():
-        raise ConfigError(f"no config.json in {run_dir}; {flag} takes the folder of a training run")
-    return json.load(open(run_dir / "config.json"))
+def _use_compile_cache(path):
+    """--compile-cache DIR, else $JAXRL_COMPILE_CACHE; set before anything is compiled."""
+    path = path or os.environ.get(COMPILE_CACHE_ENV) or None
+    if path:
+        compile_cache(path)
 
 
 def _resume(args, rest):
     run_dir = Path(args.resume)
-    cfg = _saved_config(run_dir, "--resume")
+    cfg = read_run_json(run_dir)
     given = rest + [f"--{k.replace('_', '-')}" for k in ("total_steps", "num_envs", "run_dir")
                     if getattr(args, k) is not None]
     if given:
         raise ConfigError(f"--resume takes every option from {run_dir / 'config.json'}; drop {' '.join(given)}")
-    return from_json(cfg), run_dir, cfg.get("seeds") or 0
+    return load_run_config(run_dir), run_dir, cfg.get("seeds") or 0
 
 
 def _train(args, rest):
@@ -117,7 +136,7 @@ def _train(args, rest):
         run, run_dir, seeds = _resume(args, rest)
         print(f"run folder: {run_dir}", file=sys.stderr)
         return _run(train_mod, run, run_dir, args, seeds, resume=True)
-    overrides = _split_overrides(rest)
+    overrides = parse_overrides(rest)
     if args.total_steps is not None:
         overrides["train.total_steps"] = args.total_steps
     if args.num_envs is not None:
@@ -146,34 +165,81 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
     return 0
 
 
-def _eval(args):
+def _eval(args, rest):
+    """The run's checkpoint on its saved config, with only the given --env.NAME options changed."""
+    overrides = parse_overrides(rest)
+    for key in overrides:
+        if not key.startswith("env."):
+            raise ConfigError(f"eval changes env options only (--env.NAME VALUE); --{key} is fixed by the trained "
+                              f"run in {args.run_dir}")
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes {args.episodes} must be >= 1")
+    if args.video_size < 8:
+        raise ConfigError(f"--video-size {args.video_size} must be >= 8")
+    run_dir = Path(args.run_dir)
+    run = load_run_config(run_dir, {**overrides, "train.eval_episodes": args.episodes})
+    changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
+    ckpt = run_dir / "checkpoint"
+    if not ckpt.is_dir():
+        hint = ("; this is a sweep, whose checkpoints are in seed_N/checkpoint, and eval takes a single run"
+                if any(run_dir.glob("seed_*/checkpoint"))
+                else "; runs save it at the end unless --train.checkpoint false")
+        raise ConfigError(f"no checkpoint in {run_dir}{hint}")
+
     import jax
-    import numpy as np
 
     import envs
     from jaxrl_stack import agents, checkpoint, loop
 
-    run_dir = Path(args.run_dir)
-    cfg = _saved_config(run_dir, "--run-dir")
-    run = from_json(cfg)
-    module, agent_config = agents.get(run.agent), run.agent_config
+    module = agents.get(run.agent)
     env = envs.make(run.env, **run.env_options)
     spec = envs.spec(env)
-    state = module.init(jax.random.PRNGKey(0), spec, agent_config)
-    ckpt = run_dir / "checkpoint"
-    if not ckpt.exists():
-        raise ConfigError(f"no checkpoint in {run_dir}")
-    state = checkpoint.restore(ckpt, state)
-    train_cfg = dataclasses.replace(run.train, eval_episodes=args.episodes, demo_envs=0)  # the agent alone
-    program = loop.build(env, module, agent_config, train_cfg, spec=spec)
-    out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(cfg["seed"] + 20_000)))
-    result = {k: float(v) for k, v in out.items()}
+    state = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
+    try:
+        state = checkpoint.restore(ckpt, state)
+    except Exception as e:  # orbax's own errors are long; what matters is that this folder's checkpoint is unusable
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ConfigError(f"the checkpoint in {run_dir} does not fit its config.json ({first[:200]})") from None
+    program = loop.build(env, module, run.agent_config, run.train, spec=spec)
+    out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(run.seed + 20_000)))
+    result = dict(episodes=args.episodes, return_mean=float(out["eval_return"]),
+                  return_std=float(out["eval_return_std"]))
+    if "eval_success" in out:
+        p = float(out["eval_success"])
+        # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
+        result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
     if args.video:
         from jaxrl_stack.video import record
 
-        result["video"] = str(record(env, module, state, run_dir, size=args.video_size, seed=cfg["seed"]))
-    print(json.dumps(result))
+        result["video"] = str(record(env, module, state, run_dir, size=args.video_size, seed=run.seed))
+    if args.json:
+        print(json.dumps(dict(result, run_dir=str(run_dir), env=run.env, changed_env_options=changed,
+                              config=run.to_json())))
+        return 0
+    print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
+          + f" ({run_dir}), {args.episodes} episodes:")
+    if "success_rate" in result:
+        print(f"  success  {100 * result['success_rate']:.1f} % ± {100 * result['success_std']:.1f}")
+    print(f"  return   {result['return_mean']:.2f} ± {result['return_std']:.2f}")
+    if args.video:
+        print(f"  video    {result['video']}")
     return 0
+
+
+def _wrap(text: str, indent: str = "      ") -> str:
+    return textwrap.fill(text, width=100, initial_indent=indent, subsequent_indent=indent)
+
+
+def _print_options(title: str, prefix: str, defaults: dict, docs: dict):
+    print(title)
+    for name, default in defaults.items():
+        print(f"  --{prefix}.{name} {default!r}")
+        if docs.get(name):
+            print(_wrap(docs[name]))
+
+
+def _first_line(doc) -> str:
+    return (doc or "").strip().splitlines()[0] if (doc or "").strip() else ""
 
 
 def _list(args):
@@ -181,22 +247,38 @@ def _list(args):
     from jaxrl_stack import agents
     from jaxrl_stack.loop import TrainConfig
 
-    env_names = [args.env] if args.env else envs.names()
-    agent_names = [args.agent] if args.agent else agents.names()
-    for name in agent_names:
-        module = agents.get(name)
-        print(f"agent {name}:")
-        for f in dataclasses.fields(module.Config):
-            print(f"  --agent.{f.name} {getattr(module.Config(), f.name)!r}")
-    for name in env_names:
+    if args.agent is not None and args.agent not in agents.names():
+        raise ConfigError(f"unknown agent {args.agent!r}; valid agents: {', '.join(agents.names())}")
+    if args.env is not None and args.env not in envs.names():
+        raise ConfigError(f"unknown env {args.env!r}; valid envs: {', '.join(envs.names())}")
+    if args.agent is None and args.env is None and not args.train:
+        print("agents:")
+        for name in agents.names():
+            print(f"  {name:24s} {_first_line(agents.get(name).__doc__)}")
+        print("envs:")
+        for name in envs.names():
+            try:
+                doc = _first_line(envs.factory(name).__doc__)
+            except Exception as e:  # an env whose module cannot load here still lists
+                doc = f"(unavailable: {_first_line(str(e))})"
+            print(f"  {name:24s} {doc}")
+        print("each one's options, with defaults and docs: jaxrl-stack list --agent NAME | --env NAME | --train")
+        return 0
+    if args.agent is not None:
+        module = agents.get(args.agent)
+        _print_options(f"agent {args.agent} (--agent.NAME VALUE): {_first_line(module.__doc__)}", "agent",
+                       {f.name: getattr(module.Config(), f.name) for f in dataclasses.fields(module.Config)},
+                       field_docs(module.Config))
+    if args.env is not None:
         try:
-            opts = envs.options(name)
-        except Exception as e:  # an env whose module is unavailable still lists
-            opts = {"(unavailable)": str(e)}
-        print(f"env {name}: " + " ".join(f"--env.{k} {v!r}" for k, v in opts.items()))
-    print("training:")
-    for f in dataclasses.fields(TrainConfig):
-        print(f"  --train.{f.name} {getattr(TrainConfig(), f.name)!r}")
+            defaults, docs = envs.options(args.env), envs.option_docs(args.env)
+        except ImportError as e:
+            raise ConfigError(f"env {args.env!r} cannot load here: {e}") from None
+        _print_options(f"env {args.env} (--env.NAME VALUE): {_first_line(envs.factory(args.env).__doc__)}", "env",
+                       defaults, docs)
+    if args.train:
+        _print_options("training (--train.NAME VALUE; step counts are env steps, summed over envs):", "train",
+                       dataclasses.asdict(TrainConfig()), field_docs(TrainConfig))
     return 0
 
 

@@ -1,16 +1,27 @@
 """CLI: bad input stops before any compilation with a one-line error naming the value and the choices."""
 import json
+import re
 
 import pytest
 
-from jaxrl_stack import cli
+from jaxrl_stack import cli, loop
+from jaxrl_stack.config import resolve
 
 
 def _err(capsys, argv):
-    code = cli.main(argv)
+    try:
+        code = cli.main(argv)
+    except SystemExit as e:  # argparse's own errors
+        code = e.code
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2, err
+    assert len(err) == 1 or err[0].startswith("run folder"), err  # one line, no traceback
     return err[-1]
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    monkeypatch.setattr(loop, "build", lambda *a, **k: pytest.fail("compiled despite bad input"))
 
 
 @pytest.mark.parametrize("argv, pattern", [
@@ -25,20 +36,86 @@ def _err(capsys, argv):
     (["train", "--bogus", "1"], r"unrecognised argument '--bogus'"),
     (["train", "--train.warmup_steps", "8", "--num-envs", "1"], r"too few for a batch of 256"),
     (["train", "--preset", "tpu"], r"unknown preset 'tpu'; valid presets: cpu, gpu"),
+    (["train", "--seed", "x"], r"argument --seed: invalid int value: 'x'"),
+    # Values that the env's factory refuses, not the option parser.
+    (["train", "--env", "toy_point", "--env.episode_length", "0"], r"env 'toy_point': episode_length=0 must be >= 1"),
+    (["train", "--env", "stack", "--env.triplet", "9"], r"env 'stack': env.triplet=9 is not valid; valid choices: "),
+    # An agent given an env it cannot use, or a value that only the agent's init checks.
+    (["train", "--env", "toy_point", "--agent", "slac"], r"agent 'slac' on env 'toy_point': slac learns from pixels"),
+    (["train", "--env", "toy_point", "--agent", "oracle"], r"agent 'oracle' on env 'toy_point': .*valid env: stack"),
+    (["train", "--env", "toy_point", "--agent", "tdmpc", "--agent.num_q", "1"], r"agent.num_q=1 must be >= 2"),
+    (["list", "--agent", "ppo"], r"unknown agent 'ppo'; valid agents: "),
+    (["list", "--env", "nope"], r"unknown env 'nope'; valid envs: "),
 ])
-def test_bad_input_is_one_line(capsys, argv, pattern, monkeypatch):
-    import re
-
-    from jaxrl_stack import loop
-    monkeypatch.setattr(loop, "build", lambda *a, **k: pytest.fail("compiled despite bad input"))
+def test_bad_input_is_one_line(capsys, argv, pattern, no_compile):
     line = _err(capsys, argv)
     assert line.startswith("error: ") and re.search(pattern, line), line
 
 
-def test_list_shows_options(capsys):
-    assert cli.main(["list", "--agent", "sac", "--env", "toy_point"]) == 0
+def test_list_shows_options_with_defaults_and_docs(capsys):
+    assert cli.main(["list", "--agent", "sac"]) == 0
     out = capsys.readouterr().out
-    assert "--agent.lr" in out and "--env.episode_length" in out and "--train.updates_per_step" in out
+    lines = out.splitlines()
+    i = lines.index("  --agent.lr 0.0003")
+    assert "learning rate" in lines[i + 1].lower()  # the field's docstring, under its name and default
+    assert "--env." not in out and "--train." not in out  # only what was asked for
+    assert cli.main(["list", "--env", "toy_point", "--train"]) == 0
+    out = capsys.readouterr().out
+    assert "--env.episode_length 50" in out and "Agent steps per episode" in out
+    assert "--train.updates_per_step 1" in out and "Gradient updates after each" in out
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "tdmpc" in out and "stack_pixels" in out and "list --agent NAME" in out
+
+
+def test_train_help_says_where_options_are(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--help"])
+    assert "jaxrl-stack list --agent" in capsys.readouterr().out
+
+
+def test_compile_cache_flag_and_environment_default(capsys, monkeypatch, tmp_path, no_compile):
+    seen = []
+    monkeypatch.setattr(cli, "compile_cache", seen.append)
+    monkeypatch.setenv(cli.COMPILE_CACHE_ENV, str(tmp_path / "env"))
+    _err(capsys, ["train", "--agent", "ppo"])
+    _err(capsys, ["eval", "--run-dir", str(tmp_path / "none"), "--compile-cache", str(tmp_path / "flag")])
+    monkeypatch.delenv(cli.COMPILE_CACHE_ENV)
+    _err(capsys, ["sweep", "--seeds", "2", "--agent", "ppo"])
+    assert seen == [str(tmp_path / "env"), str(tmp_path / "flag")]
+
+
+@pytest.mark.parametrize("content, pattern", [
+    (None, r"no config.json in "),
+    ('{"env": "toy_point", "agent', r"config.json is not valid JSON"),
+    ('{"model": "resnet50"}', r"config.json is not a run's configuration: 'env' is missing"),
+    ('[1, 2]', r"config.json is not a run's configuration"),
+])
+def test_damaged_or_foreign_run_folder_is_one_line(capsys, tmp_path, content, pattern, no_compile):
+    if content is not None:
+        (tmp_path / "config.json").write_text(content)
+    for argv in (["eval", "--run-dir", str(tmp_path)], ["train", "--resume", str(tmp_path)]):
+        line = _err(capsys, argv)
+        assert re.search(pattern, line), line
+
+
+def _saved_run(tmp_path, env, agent, **overrides):
+    """A run folder holding only the config.json that training writes first."""
+    run = resolve(env, agent, overrides=overrides)
+    (tmp_path / "config.json").write_text(json.dumps(run.to_json()))
+    return tmp_path
+
+
+def test_eval_refuses_bad_env_options_and_other_groups(capsys, tmp_path, no_compile):
+    run_dir = _saved_run(tmp_path, "stack", "random", **{"env.episode_steps": 5})
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplet", "9"])
+    assert re.search(r"env 'stack': env.triplet=9 is not valid; valid choices: ", line), line
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplets", "2"])
+    assert re.search(r"unknown option env.triplets for env 'stack'; valid options: .*triplet", line), line
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.hidden", "8"])
+    assert "eval changes env options only" in line, line
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplet", "2"])
+    assert re.search(r"no checkpoint in ", line), line
 
 
 def test_train_and_eval_end_to_end(tmp_path, capsys):
@@ -51,5 +128,17 @@ def test_train_and_eval_end_to_end(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["env_steps"] == 100
     assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "3"]) == 0
+    table = capsys.readouterr().out
+    assert "3 episodes" in table and re.search(r"return\s+-?\d+\.\d+ ± \d+\.\d+", table), table
+    # Another env option: the saved config with only that option changed.
+    assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "4", "--env.episode_length", "7",
+                     "--json"]) == 0
     ev = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert "eval_return" in ev
+    saved = json.loads((run_dir / "config.json").read_text())
+    used = ev["config"]
+    assert ev["changed_env_options"] == {"episode_length": 7} and ev["episodes"] == 4
+    assert used["env_options"] == dict(saved["env_options"], episode_length=7)
+    assert used["train"] == dict(saved["train"], eval_episodes=4)
+    assert {k: used[k] for k in ("env", "agent", "seed", "agent_config")} == \
+        {k: saved[k] for k in ("env", "agent", "seed", "agent_config")}
+    assert ev["return_std"] >= 0 and "success_rate" not in ev  # toy_point has no success metric
