@@ -4,6 +4,8 @@ Every agent is one module exposing, as module-level pure functions:
 
     Config                                   frozen dataclass, one docstring line per field
     init(key, spec, config)                  -> AgentState  (config and spec kept as static fields)
+        raises a one-line ValueError for a spec it cannot use (e.g. pixels for a state agent):
+        config.resolve traces init on the env's spec, so the user sees it before anything compiles
     init_carry(state, num_envs)              -> ActorCarry  (per-env memory; () when none)
     act(state, carry, obs, first, key, explore) -> (action [N, A] in [-1, 1], carry)
         obs: [N, ...] batched observations; first: float32 [N], 1 where env n just reset,
