@@ -200,7 +200,8 @@ def _eval(args, rest):
     except Exception as e:  # orbax's own errors are long; what matters is that this folder's checkpoint is unusable
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ConfigError(f"the checkpoint in {run_dir} does not fit its config.json ({first[:200]})") from None
-    program = loop.build(env, module, run.agent_config, run.train, spec=spec)
+    # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
+    program = loop.build(env, module, run.agent_config, dataclasses.replace(run.train, demo_envs=0), spec=spec)
     out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(run.seed + 20_000)))
     result = dict(episodes=args.episodes, return_mean=float(out["eval_return"]),
                   return_std=float(out["eval_return_std"]))

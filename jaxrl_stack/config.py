@@ -217,13 +217,13 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
     train_defaults = dataclasses.asdict(TrainConfig())
     train = TrainConfig(**_apply(train_defaults, groups["train"], "train", "training"))
     check_sizes(train, module, agent_config)
-    spec = check_env(env, env_options, agent, agent_config)
+    spec = check_env(env, env_options, agent, agent_config, train.demo_envs)
     check_replay(train, module, agent_config, spec.action_repeat)
     return RunConfig(env=env, agent=agent, seed=int(seed), env_options=env_options, agent_config=agent_config,
                      train=train)
 
 
-def check_env(env: str, env_options: dict, agent: str, agent_config):
+def check_env(env: str, env_options: dict, agent: str, agent_config, demo_envs: int = 0):
     """Builds the env (its factory checks its options) and traces the agent's init on the env's spec,
     which is where an agent refuses observations it cannot use; returns the spec. Nothing is compiled."""
     import jax
@@ -237,6 +237,12 @@ def check_env(env: str, env_options: dict, agent: str, agent_config):
         jax.eval_shape(lambda key: module.init(key, spec, agent_config), jax.random.PRNGKey(0))
     except ValueError as e:
         raise ConfigError(f"agent {agent!r} on env {env!r}: {e}") from None
+    if demo_envs:  # the demonstration envs act with the scripted oracle, which must know this env
+        oracle = agents.get("oracle")
+        try:
+            jax.eval_shape(lambda key: oracle.init(key, spec, oracle.Config()), jax.random.PRNGKey(0))
+        except ValueError as e:
+            raise ConfigError(f"train.demo_envs={demo_envs} needs the env's scripted oracle: {e}") from None
     return spec
 
 

@@ -44,6 +44,7 @@ def no_compile(monkeypatch):
     (["train", "--env", "toy_point", "--agent", "slac"], r"agent 'slac' on env 'toy_point': slac learns from pixels"),
     (["train", "--env", "toy_point", "--agent", "oracle"], r"agent 'oracle' on env 'toy_point': .*valid env: stack"),
     (["train", "--env", "toy_point", "--agent", "tdmpc", "--agent.num_q", "1"], r"agent.num_q=1 must be >= 2"),
+    (["train", "--env", "toy_point", "--train.demo_envs", "1"], r"train.demo_envs=1 needs the env's scripted oracle"),
     (["list", "--agent", "ppo"], r"unknown agent 'ppo'; valid agents: "),
     (["list", "--env", "nope"], r"unknown env 'nope'; valid envs: "),
 ])
