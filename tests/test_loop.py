@@ -329,6 +329,5 @@ def test_demo_envs_need_an_oracle_and_an_agent_env():
 
     with pytest.raises(ConfigError, match="train.demo_envs=4"):
         resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "4"})
-    run = resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "1"})
-    with pytest.raises(ConfigError, match="scripted oracle"):
-        train.build(run)
+    with pytest.raises(ConfigError, match="scripted oracle"):  # found by resolve, before anything is built
+        resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "1"})
