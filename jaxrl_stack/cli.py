@@ -24,8 +24,8 @@ import textwrap
 import time
 from pathlib import Path
 
-from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, field_docs, load_run_config, parse_overrides,
-                                read_run_json, resolve)
+from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, env_spec, field_docs, load_run_config,
+                                parse_overrides, read_run_json, resolve)
 
 COMPILE_CACHE_ENV = "JAXRL_COMPILE_CACHE"
 OPTIONS_HELP = ("options: any --agent.NAME VALUE, --env.NAME VALUE or --train.NAME VALUE; "
@@ -193,13 +193,14 @@ def _eval(args, rest):
 
     module = agents.get(run.agent)
     env = envs.make(run.env, **run.env_options)
-    spec = envs.spec(env)
+    spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
     state = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
     try:
         state = checkpoint.restore(ckpt, state)
     except Exception as e:  # orbax's own errors are long; what matters is that this folder's checkpoint is unusable
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ConfigError(f"the checkpoint in {run_dir} does not fit its config.json ({first[:200]})") from None
+        raise ConfigError(f"the checkpoint in {run_dir} cannot be restored for its config.json: damaged, or "
+                          f"written by another run ({first[:200]})") from None
     # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
     program = loop.build(env, module, run.agent_config, dataclasses.replace(run.train, demo_envs=0), spec=spec)
     out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(run.seed + 20_000)))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import importlib.resources
 import inspect
 import json
@@ -223,15 +224,26 @@ def resolve(env: str, agent: str, seed: int = 0, overrides: dict | None = None, 
                      train=train)
 
 
+def env_spec(env: str, **env_options):
+    """The EnvSpec of env `env` with these options; a value its factory refuses is a ConfigError.
+    Kept per (env, options), since tracing a pixel env's reset takes seconds."""
+    try:
+        return _env_spec(env, tuple(sorted(env_options.items())))
+    except ValueError as e:
+        raise ConfigError(f"env {env!r}: {e}") from None
+
+
+@functools.lru_cache(maxsize=16)
+def _env_spec(env: str, options: tuple):
+    return envs.spec(envs.make(env, **dict(options)))
+
+
 def check_env(env: str, env_options: dict, agent: str, agent_config, demo_envs: int = 0):
     """Builds the env (its factory checks its options) and traces the agent's init on the env's spec,
     which is where an agent refuses observations it cannot use; returns the spec. Nothing is compiled."""
     import jax
 
-    try:
-        spec = envs.spec(envs.make(env, **env_options))
-    except ValueError as e:  # the factory refuses a value
-        raise ConfigError(f"env {env!r}: {e}") from None
+    spec = env_spec(env, **env_options)
     module = agents.get(agent)
     try:
         jax.eval_shape(lambda key: module.init(key, spec, agent_config), jax.random.PRNGKey(0))

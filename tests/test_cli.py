@@ -117,6 +117,10 @@ def test_eval_refuses_bad_env_options_and_other_groups(capsys, tmp_path, no_comp
     assert "eval changes env options only" in line, line
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplet", "2"])
     assert re.search(r"no checkpoint in ", line), line
+    (run_dir / "checkpoint").mkdir()
+    (run_dir / "checkpoint" / "_METADATA").write_text("{not json")
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir)])
+    assert "the checkpoint in " in line and "cannot be restored" in line, line
 
 
 def test_train_and_eval_end_to_end(tmp_path, capsys):
