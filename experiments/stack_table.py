@@ -1,0 +1,123 @@
+"""The stacking generalisation table: trained agents evaluated on triplets 1-5, next to the anchors.
+
+    python experiments/stack_table.py --trained-on-1 runs/a runs/b runs/c --trained-on-all runs/d ... \
+        --demos runs/e --episodes 50 --oracle --out docs/stack_results.md
+
+Each run folder is evaluated with `jaxrl-stack eval --run-dir D --env.triplet K --json` (its saved config
+with only the triplet changed). A cell is the mean ± std over the group's seeds (run folders) of each
+seed's success rate and mean return over `--episodes` episodes. Runs trained with demonstration envs
+(`--demos`) are their own, labelled column; the anchors are RGB-Stacking's released state teachers'
+success and the SLAC report's returns of agents trained on triplet 1 (means of 5 seeds).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+TRIPLETS = (1, 2, 3, 4, 5)
+TEACHER_SUCCESS = (77.7, 47.4, 83.5, 79.9, 89.5)  # RGB-Stacking's released MPO state teachers, % of episodes
+SLAC_REPORT = {  # eval return on triplets 1-5 of agents trained on triplet 1
+    "SLAC (vision)": (199.6, 24.4, 60.2, 98.9, 73.2),
+    "MPO (state)": (215.3, 30.2, 27.5, 87.5, 54.0),
+    "MPO (vision)": (180.0, 20.5, 17.2, 53.0, 31.9),
+}
+
+
+def evaluate(run_dir, triplet: int, episodes: int, compile_cache=None) -> dict:
+    """One run folder on one triplet, through the public `jaxrl-stack eval` command."""
+    from jaxrl_stack import cli
+
+    argv = ["eval", "--run-dir", str(run_dir), "--env.triplet", str(triplet), "--episodes", str(episodes), "--json"]
+    if compile_cache:
+        argv += ["--compile-cache", str(compile_cache)]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli.main(argv)
+    if code:
+        raise SystemExit(f"error: eval of {run_dir} on triplet {triplet} failed")
+    return json.loads(out.getvalue().strip().splitlines()[-1])
+
+
+def oracle(triplet: int, episodes: int, seed: int = 0) -> dict:
+    """The scripted oracle on one triplet, evaluated by the same program as the agents."""
+    import jax
+
+    from jaxrl_stack import config, train
+
+    run = config.resolve("stack", "oracle", seed, {"env.triplet": str(triplet), "train.eval_episodes": str(episodes)},
+                         profile=None)
+    _, module, spec, program = train.build(run)
+    state = module.init(jax.random.PRNGKey(seed), spec, run.agent_config)
+    out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(seed + 20_000)))
+    return dict(success_rate=float(out["eval_success"]), return_mean=float(out["eval_return"]))
+
+
+def cell(values, scale=1.0, digits=1) -> str:
+    """mean ± std over seeds (population std), with the seed count when there are fewer than 3."""
+    v = np.asarray(values, float) * scale
+    text = f"{v.mean():.{digits}f} ± {v.std():.{digits}f}" if len(v) > 1 else f"{v[0]:.{digits}f}"
+    return text + (f" ({len(v)} seed{'s' if len(v) > 1 else ''})" if len(v) < 3 else "")
+
+
+def table(groups: dict, episodes: int, with_oracle: bool, compile_cache=None) -> str:
+    results = {name: {k: [evaluate(d, k, episodes, compile_cache) for d in dirs] for k in TRIPLETS}
+               for name, dirs in groups.items() if dirs}
+    head = ["triplet"]
+    for name in results:
+        head += [f"{name}: success %", f"{name}: return"]
+    head += ["teacher success %"] + [f"{k} return" for k in SLAC_REPORT]
+    if with_oracle:
+        head += ["oracle success %", "oracle return"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, k in enumerate(TRIPLETS):
+        row = [str(k)]
+        for name, per_triplet in results.items():
+            rs = per_triplet[k]
+            row += [cell([r["success_rate"] for r in rs], 100.0), cell([r["return_mean"] for r in rs])]
+        row += [f"{TEACHER_SUCCESS[i]}"] + [f"{v[i]}" for v in SLAC_REPORT.values()]
+        if with_oracle:
+            o = oracle(k, episodes)
+            row += [f"{100 * o['success_rate']:.0f}", f"{o['return_mean']:.1f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trained-on-1", nargs="*", default=[], metavar="RUN_DIR", help="runs trained on triplet 1")
+    p.add_argument("--trained-on-all", nargs="*", default=[], metavar="RUN_DIR", help="runs trained on triplet 0")
+    p.add_argument("--demos", nargs="*", default=[], metavar="RUN_DIR",
+                   help="runs trained on triplet 1 with demonstration envs (their own column)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--oracle", action="store_true", help="also evaluate the scripted oracle")
+    p.add_argument("--compile-cache", default=None)
+    p.add_argument("--machine", default="", help="where the evaluations ran, for the page's header")
+    p.add_argument("--out", default="docs/stack_results.md")
+    args = p.parse_args(argv)
+    groups = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all,
+              "trained on 1 + demos": args.demos}
+    if not any(groups.values()):
+        raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all or --demos)")
+    if args.episodes < 1:
+        raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
+    body = table(groups, args.episodes, args.oracle, args.compile_cache)
+    runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
+    text = (f"# Stacking: trained agents on triplets 1-5\n\n"
+            f"Written by `python experiments/stack_table.py` ({args.episodes} episodes per seed and triplet"
+            f"{', ' + args.machine if args.machine else ''}). Cells are mean ± std over seeds of each seed's success rate "
+            f"and mean return. The teacher column is RGB-Stacking's released state teachers; the SLAC report's columns "
+            f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs are a separate column "
+            f"and are not the ones compared with the anchors.\n\n{body}\n\nRun folders: "
+            + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items()) + "\n")
+    Path(args.out).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

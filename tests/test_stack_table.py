@@ -1,0 +1,22 @@
+"""stack_table.py lays out each group's per-seed results as mean ± std beside the published anchors."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+
+import stack_table  # noqa: E402
+
+
+def test_cells_are_mean_and_std_over_seeds(monkeypatch):
+    # Two seeds: success 0.6 and 0.8 on every triplet, returns 100 and 200 (seed = run folder).
+    fake = {"a": dict(success_rate=0.6, return_mean=100.0), "b": dict(success_rate=0.8, return_mean=200.0)}
+    monkeypatch.setattr(stack_table, "evaluate", lambda d, k, n, cache=None: fake[d])
+    text = stack_table.table({"trained on 1": ["a", "b"], "trained on all": []}, episodes=5, with_oracle=False)
+    lines = text.splitlines()
+    assert len(lines) == 2 + 5
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header[:3] == ["triplet", "trained on 1: success %", "trained on 1: return"]
+    row2 = [c.strip() for c in lines[3].strip("|").split("|")]
+    assert row2[0] == "2"
+    assert row2[1] == "70.0 ± 10.0 (2 seeds)" and row2[2] == "150.0 ± 50.0 (2 seeds)"
+    assert row2[3] == "47.4" and row2[4] == "24.4"  # teacher on triplet 2, the SLAC report's triplet 2
