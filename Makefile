@@ -18,7 +18,7 @@ ARGS ?=
 STEPS_FLAG := $(if $(STEPS),--total-steps $(STEPS),)
 RUN_DIR_FLAG := $(if $(RUN_DIR),--run-dir $(RUN_DIR),)
 
-.PHONY: install train resume sweep eval bench test lint clean
+.PHONY: install train resume sweep eval bench bench-peers test lint clean
 
 install: $(STAMP)
 
@@ -42,6 +42,9 @@ eval: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench_loop.py $(ARGS)
+
+bench-peers: $(STAMP)
+	$(BIN)/python experiments/bench_peers.py $(ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests $(ARGS)

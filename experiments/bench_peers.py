@@ -10,12 +10,14 @@ same steps before updates start, the same evaluation schedule (--num-evals), and
 evaluation policy over the same number of episodes. What cannot be matched is printed with the
 results (DIFFERENCES below).
 
-One H100, both frameworks at 128 and 1024 envs, in under 10 minutes:
+On a GPU (the defaults: both frameworks at 128 and 1024 envs, 300k and 1M env steps):
 
-    python experiments/bench_peers.py --num-envs 128 1024 --total-steps 1000000 \
-        --out experiments/results/peers/cheetah_run.md
+    python experiments/bench_peers.py --out experiments/results/peers/cheetah_run.md
 
-CPU check (tiny sizes, a minute or two): `python experiments/bench_peers.py --smoke`.
+The step counts are chosen so that the whole command, every compile included, fits in 10 minutes
+on one H100; steps are cheap at 1024 envs, so that setting runs further. The machine needs
+mujoco, mujoco-mjx, playground and brax (which comes with playground). On a CPU, where each MJX
+compile takes minutes, `--smoke` runs tiny sizes (16 envs, 1536 steps, 100-step episodes).
 
 One JSON line per (framework, num_envs):
 
@@ -131,11 +133,11 @@ def our_overrides(args, num_envs: int) -> dict:
         "agent.target_entropy_scale": TARGET_ENTROPY_SCALE,
         "agent.critic_layer_norm": args.critic_layer_norm,
         "train.num_envs": num_envs,
-        "train.total_steps": args.total_steps,
+        "train.total_steps": args.steps[num_envs],
         "train.warmup_steps": args.warmup_steps,
         "train.updates_per_step": UPDATES_PER_STEP,
-        "train.capacity_per_env": -(-args.total_steps // num_envs) + 1,  # the whole run, as Brax's default
-        "train.eval_every": args.total_steps // args.num_evals,
+        "train.capacity_per_env": -(-args.steps[num_envs] // num_envs) + 1,  # the whole run, as Brax's default
+        "train.eval_every": args.steps[num_envs] // args.num_evals,
         "train.eval_episodes": args.eval_episodes,
         "train.checkpoint": False,
     }
@@ -144,12 +146,18 @@ def our_overrides(args, num_envs: int) -> dict:
 def brax_settings(args, num_envs: int) -> dict:
     """The matched settings as keyword arguments of brax's `sac.train`."""
     return dict(
-        num_timesteps=args.total_steps, episode_length=args.episode_length, action_repeat=1, num_envs=num_envs,
+        num_timesteps=args.steps[num_envs], episode_length=args.episode_length, action_repeat=1, num_envs=num_envs,
         num_eval_envs=args.eval_episodes, learning_rate=LEARNING_RATE, discounting=DISCOUNT, seed=args.seed,
         batch_size=BATCH_SIZE, num_evals=args.num_evals + 1,  # Brax counts its evaluation at step 0
         normalize_observations=args.normalize_observations, reward_scaling=1.0, tau=TAU,
-        min_replay_size=args.warmup_steps, max_replay_size=args.total_steps, grad_updates_per_step=UPDATES_PER_STEP,
+        min_replay_size=args.warmup_steps, max_replay_size=args.steps[num_envs], grad_updates_per_step=UPDATES_PER_STEP,
         deterministic_eval=True)
+
+
+def log_row(framework: str, num_envs: int, row: dict):
+    """Progress on stderr: one line per evaluation."""
+    print(f"{framework} {num_envs} envs: {row['env_steps']:,} env steps, {row['wall_s']:.1f} s, "
+          f"eval return {row['eval_return']:.1f}", file=sys.stderr, flush=True)
 
 
 def run_ours(run) -> dict:
@@ -180,6 +188,7 @@ def run_ours(run) -> dict:
         ev = jax.device_get(evaluate(carry.agent, k))
         rows.append(dict(env_steps=(i + 1) * chunk_steps, wall_s=time.perf_counter() - start,
                          eval_return=float(ev["eval_return"])))
+        log_row("ours", run.train.num_envs, rows[-1])
     return dict(rows=rows, interval_sps=chunk_sps, compile_s=compile_s)
 
 
@@ -197,6 +206,7 @@ def run_brax(env, settings: dict, critic_layer_norm: bool) -> dict:
         if "training/sps" in metrics:
             interval_sps.append(float(metrics["training/sps"]))
         rows.append(dict(env_steps=int(step), wall_s=now - start, eval_return=float(metrics["eval/episode_reward"])))
+        log_row("brax", settings["num_envs"], rows[-1])
 
     network = functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=HIDDEN,
                                 q_network_layer_norm=critic_layer_norm)
@@ -226,7 +236,7 @@ def summarise(results: dict, num_envs: int, args, device: str, shim: bool) -> li
     best = {f: max(r["eval_return"] for r in res["rows"]) for f, res in results.items()}
     lower = min(best.values())  # both reach `lower - (1 - frac) * |lower|`, whatever its sign
     threshold = args.threshold if args.threshold is not None else lower - (1 - args.threshold_frac) * abs(lower)
-    compare_at = args.compare_at or args.total_steps
+    compare_at = args.compare_at or args.steps[num_envs]
     lines = []
     for framework, res in results.items():
         at = first_at(res["rows"], compare_at)
@@ -269,10 +279,11 @@ def table(lines: list[dict]) -> str:
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--num-envs", type=int, nargs="+", default=[128, 1024])
-    p.add_argument("--total-steps", type=int, default=1_000_000, help="env steps per run")
+    p.add_argument("--total-steps", type=int, nargs="+", default=[300_000, 1_000_000],
+                   help="env steps per run: one value, or one per --num-envs value")
     p.add_argument("--warmup-steps", type=int, default=8192,
                    help="env steps before updates start (Brax: min_replay_size; Playground's value)")
-    p.add_argument("--num-evals", type=int, default=20, help="evaluations after step 0, evenly spaced")
+    p.add_argument("--num-evals", type=int, default=10, help="evaluations after step 0, evenly spaced")
     p.add_argument("--eval-episodes", type=int, default=16, help="evaluation episodes (Brax: num_eval_envs)")
     p.add_argument("--episode-length", type=int, default=1000, help="steps per episode (DM-Control: 1000)")
     p.add_argument("--seed", type=int, default=0)
@@ -289,29 +300,38 @@ def parse_args(argv):
     p.add_argument("--out", default=None, help="also write the table and the differences as markdown here")
     args = p.parse_args(argv)
     if args.smoke:
-        args.num_envs, args.total_steps, args.warmup_steps = [16], 1536, 512
+        args.num_envs, args.total_steps, args.warmup_steps = [16], [1536], 512
         args.num_evals, args.eval_episodes, args.episode_length = 2, 2, 100
     checks = [(min(args.num_envs) >= 1, f"--num-envs {min(args.num_envs)} must be >= 1"),
               (args.num_evals >= 1, f"--num-evals {args.num_evals} must be >= 1"),
               (args.eval_episodes >= 1, f"--eval-episodes {args.eval_episodes} must be >= 1"),
               (args.episode_length >= 1, f"--episode-length {args.episode_length} must be >= 1"),
-              (0 <= args.warmup_steps < args.total_steps,
-               f"--warmup-steps {args.warmup_steps} must be >= 0 and below --total-steps {args.total_steps}"),
-              (args.total_steps // args.num_evals >= 1,
-               f"--num-evals {args.num_evals} must be at most --total-steps {args.total_steps}"),
+              (len(args.total_steps) in (1, len(args.num_envs)),
+               f"--total-steps takes one value or one per --num-envs value ({len(args.num_envs)}), "
+               f"got {len(args.total_steps)}"),
+              (len(set(args.num_envs)) == len(args.num_envs), f"--num-envs {args.num_envs} repeats a value"),
+              (0 <= args.warmup_steps < min(args.total_steps),
+               f"--warmup-steps {args.warmup_steps} must be >= 0 and below --total-steps {min(args.total_steps)}"),
+              (min(args.total_steps) // args.num_evals >= 1,
+               f"--num-evals {args.num_evals} must be at most --total-steps {min(args.total_steps)}"),
               (0 < args.threshold_frac <= 1, f"--threshold-frac {args.threshold_frac} must be in (0, 1]")]
     for ok, message in checks:
         if not ok:
             p.error(message)
+    args.steps = dict(zip(args.num_envs, args.total_steps * len(args.num_envs) if len(args.total_steps) == 1
+                          else args.total_steps))  # num_envs -> env steps
     return args
 
 
 def main(argv=None):
     args = parse_args(argv)
-    from jaxrl_stack.config import ConfigError, resolve
+    from jaxrl_stack import agents
+    from jaxrl_stack.config import ConfigError, check_replay, resolve
 
     try:  # every option is checked before anything compiles
         ours = {n: resolve(OUR_ENV, "sac", args.seed, our_overrides(args, n)) for n in args.num_envs}
+        for run in ours.values():
+            check_replay(run.train, agents.get("sac"), run.agent_config, action_repeat=1)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -336,7 +356,8 @@ def main(argv=None):
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(
-            f"{PLAYGROUND_TASK} (MJX impl jax), SAC, {device}, seed {args.seed}, {args.total_steps:,} env steps, "
+            f"{PLAYGROUND_TASK} (MJX impl jax), SAC, {device}, seed {args.seed}, "
+            f"{', '.join(f'{t:,} env steps at {n} envs' for n, t in args.steps.items())}, "
             f"{args.num_evals} evaluations of {args.eval_episodes} episodes\n\n{text}\n\n"
             f"Not matched:\n\n{differences}\n")
     return 0

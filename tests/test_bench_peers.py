@@ -43,11 +43,18 @@ def test_both_frameworks_get_the_matched_settings_on_cheetah_run():
     assert (brax["num_eval_envs"], brax["num_evals"] - 1) == (train.eval_episodes, train.total_steps // train.eval_every)
 
 
-def test_bad_values_are_one_line_errors(capsys):
+def test_bad_values_are_one_line_errors_before_anything_runs(capsys):
     with pytest.raises(SystemExit) as e:
         bench.main(["--total-steps", "100", "--warmup-steps", "200"])
     assert e.value.code == 2
     assert "--warmup-steps 200 must be >= 0 and below --total-steps 100" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--num-envs", "128", "1024", "--total-steps", "1", "2", "3"])
+    assert "--total-steps takes one value or one per --num-envs value (2), got 3" in capsys.readouterr().err
+    # Too few warm-up rows for one batch of 512: our config's own check, before Brax starts.
+    assert bench.main(["--num-envs", "4", "--total-steps", "10000", "--warmup-steps", "100"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: the replay holds 25 rows x 4 envs") and "\n" not in err
 
 
 def test_the_device_put_replicated_shim_stacks_one_copy_per_device():
@@ -62,8 +69,8 @@ def test_main_runs_both_frameworks_and_prints_every_field(monkeypatch, capsys, t
     monkeypatch.setattr(bench, "brax_env", PointMassForBrax)
     monkeypatch.setattr(bench, "our_env_options", lambda length: {"env.episode_length": length})
     out = tmp_path / "peers.md"
-    # 16 envs; 32 vectorised steps fill the replay, 4 more train (8 updates of 512 each).
-    assert bench.main(["--num-envs", "16", "--total-steps", "576", "--warmup-steps", "512", "--num-evals", "2",
+    # 256 envs: 2 vectorised steps fill the replay with one batch, 2 more train (8 updates of 512 each).
+    assert bench.main(["--num-envs", "256", "--total-steps", "768", "--warmup-steps", "512", "--num-evals", "2",
                        "--eval-episodes", "2", "--episode-length", "20", "--out", str(out)]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith("{")]
     assert [x["framework"] for x in lines] == ["brax", "ours"]
@@ -71,12 +78,12 @@ def test_main_runs_both_frameworks_and_prints_every_field(monkeypatch, capsys, t
         for name in ("train_sps", "eval_return", "best_eval_return", "threshold", "wall_to_threshold_s", "wall_s",
                      "sps_ratio", "time_ratio"):
             assert math.isfinite(x[name]), (x["framework"], name, x[name])
-        assert x["train_sps"] > 0 and x["env_steps"] >= 576 and x["eval_at"] >= 576
+        assert x["train_sps"] > 0 and x["env_steps"] >= 768 and x["eval_at"] >= 768
     brax, ours = lines
     assert brax["settings"]["hidden_layer_sizes"] == [256, 256, 256]
     agent, train = ours["settings"]["agent_config"], ours["settings"]["train"]
     assert (agent["hidden"], agent["lr"], agent["batch_size"]) == ([256, 256, 256], 1e-3, 512)
-    assert (train["updates_per_step"], train["num_envs"]) == (8, 16)
+    assert (train["updates_per_step"], train["num_envs"]) == (8, 256)
     assert ours["sps_ratio"] == pytest.approx(ours["train_sps"] / brax["train_sps"], rel=1e-2)
     text = out.read_text()
-    assert "| 16 | brax |" in text and "| 16 | ours |" in text and "Not matched" in text
+    assert "| 256 | brax |" in text and "| 256 | ours |" in text and "Not matched" in text
