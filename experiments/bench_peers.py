@@ -6,8 +6,10 @@ ours through `jaxrl_stack` on `cheetah_run`. For each --num-envs value Brax runs
 Matched: the envs, batch 512, 8 gradient updates per vectorised step, Adam lr 1e-3, three
 256-wide hidden layers (ours: --agent.hidden 256,256,256), discount 0.99, tau 0.005, reward scale 1,
 initial temperature 1, target entropy -|A|/2 (Brax's), a replay that holds the whole run, the
-same steps before updates start, the same evaluation schedule (--num-evals), and a deterministic
-evaluation policy over the same number of episodes. What cannot be matched is printed with the
+same steps before updates start, the same evaluation schedule (--num-evals), a deterministic
+evaluation policy over the same number of episodes, and observation normalisation and critic
+LayerNorm off in both, or on in both with --normalize-observations and --critic-layer-norm
+(Playground's tuned Brax settings turn both on). What cannot be matched is printed with the
 results (DIFFERENCES below).
 
 On a GPU (the defaults: both frameworks at 128 and 1024 envs, 300k and 1M env steps):
@@ -83,7 +85,9 @@ DIFFERENCES = (
     "resets: Playground's Brax wrapper restarts each env from a state cached at its first reset; "
     "ours draws a fresh random initial state",
     "evaluation: Brax also evaluates at step 0 (inside its wall clock)",
-    "critic LayerNorm (--critic-layer-norm): Brax puts it after each activation, ours before",
+    "critic LayerNorm (--critic-layer-norm, off by default): Brax puts it after each activation, ours before",
+    "observation normalisation (--normalize-observations, off by default): Brax's statistics are of "
+    "every observation collected, ours of the batches sampled for updates",
 )
 
 
@@ -132,6 +136,7 @@ def our_overrides(args, num_envs: int) -> dict:
         "agent.init_alpha": 1.0,
         "agent.target_entropy_scale": TARGET_ENTROPY_SCALE,
         "agent.critic_layer_norm": args.critic_layer_norm,
+        "agent.obs_norm": args.normalize_observations,
         "train.num_envs": num_envs,
         "train.total_steps": args.steps[num_envs],
         "train.warmup_steps": args.warmup_steps,
@@ -293,8 +298,10 @@ def parse_args(argv):
     p.add_argument("--threshold-frac", type=float, default=0.8,
                    help="without --threshold: this fraction of the lower of the two best evaluation returns")
     p.add_argument("--normalize-observations", action="store_true",
-                   help="Brax normalises observations (Playground's tuned setting); ours has no normaliser")
-    p.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm in both critics (Playground's tuned setting)")
+                   help="both standardise observations by running statistics (Playground's tuned setting for "
+                        "Brax; ours: --agent.obs_norm)")
+    p.add_argument("--critic-layer-norm", action="store_true",
+                   help="LayerNorm in both critics (Playground's tuned setting for Brax)")
     p.add_argument("--smoke", action="store_true",
                    help="tiny sizes for a CPU check: 16 envs, 1536 steps, 100-step episodes, 2 evaluations of 2 episodes")
     p.add_argument("--out", default=None, help="also write the table and the differences as markdown here")

@@ -41,6 +41,10 @@ def test_both_frameworks_get_the_matched_settings_on_cheetah_run():
     assert (brax["discounting"], brax["tau"], brax["action_repeat"], brax["min_replay_size"]) == (
         0.99, 0.005, 1, train.warmup_steps)
     assert (brax["num_eval_envs"], brax["num_evals"] - 1) == (train.eval_episodes, train.total_steps // train.eval_every)
+    assert not (cfg.obs_norm or cfg.critic_layer_norm or brax["normalize_observations"])
+    args = bench.parse_args(["--normalize-observations", "--critic-layer-norm"])
+    cfg = resolve(bench.OUR_ENV, "sac", 0, bench.our_overrides(args, 128)).agent_config
+    assert cfg.obs_norm and cfg.critic_layer_norm and bench.brax_settings(args, 128)["normalize_observations"]
 
 
 def test_bad_values_are_one_line_errors_before_anything_runs(capsys):
