@@ -14,7 +14,7 @@ results (DIFFERENCES below).
 
 On a GPU (the defaults: both frameworks at 128 and 1024 envs, 300k and 1M env steps):
 
-    python experiments/bench_peers.py --out experiments/results/peers/cheetah_run.md
+    python experiments/bench_peers.py --out experiments/results/peers/cheetah_run_h100.md
 
 The step counts are chosen so that the whole command, every compile included, fits in 10 minutes
 on one H100; steps are cheap at 1024 envs, so that setting runs further. The machine needs
@@ -34,7 +34,7 @@ One JSON line per (framework, num_envs):
                          steps_to_threshold the env steps there
     sps_ratio            ours' train_sps over Brax's; time_ratio Brax's wall_to_threshold_s over ours'
 
-then a table (also written as markdown by --out) and the list of differences.
+then a table and the list of differences (--out writes both as markdown, and the JSON lines beside them).
 """
 from __future__ import annotations
 
@@ -304,7 +304,9 @@ def parse_args(argv):
                    help="LayerNorm in both critics (Playground's tuned setting for Brax)")
     p.add_argument("--smoke", action="store_true",
                    help="tiny sizes for a CPU check: 16 envs, 1536 steps, 100-step episodes, 2 evaluations of 2 episodes")
-    p.add_argument("--out", default=None, help="also write the table and the differences as markdown here")
+    p.add_argument("--out", default=None,
+                   help="also write the table and the differences as markdown here, and the JSON lines beside it "
+                        "(the same name ending in .jsonl)")
     args = p.parse_args(argv)
     if args.smoke:
         args.num_envs, args.total_steps, args.warmup_steps = [16], [1536], 512
@@ -361,8 +363,10 @@ def main(argv=None):
     differences = "\n".join(f"- {d}" for d in DIFFERENCES)
     print(f"\n{text}\n\nNot matched:\n{differences}")
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+        out.write_text(
             f"{PLAYGROUND_TASK} (MJX impl jax), SAC, {device}, seed {args.seed}, "
             f"{', '.join(f'{t:,} env steps at {n} envs' for n, t in args.steps.items())}, "
             f"{args.num_evals} evaluations of {args.eval_episodes} episodes\n\n{text}\n\n"

@@ -89,5 +89,6 @@ def test_main_runs_both_frameworks_and_prints_every_field(monkeypatch, capsys, t
     assert (agent["hidden"], agent["lr"], agent["batch_size"]) == ([256, 256, 256], 1e-3, 512)
     assert (train["updates_per_step"], train["num_envs"]) == (8, 256)
     assert ours["sps_ratio"] == pytest.approx(ours["train_sps"] / brax["train_sps"], rel=1e-2)
+    assert [json.loads(x) for x in out.with_suffix(".jsonl").read_text().splitlines()] == lines
     text = out.read_text()
     assert "| 256 | brax |" in text and "| 256 | ours |" in text and "Not matched" in text
