@@ -3,8 +3,9 @@
     jaxrl-stack train --env cartpole_swingup --agent sac --seed 0 --total-steps 100000 \
         --num-envs 8 --run-dir runs/x --agent.lr 3e-4 --env.action_repeat 4 --train.updates_per_step 2
     jaxrl-stack sweep --seeds 4 --env cartpole_swingup --agent sac
-    jaxrl-stack train --resume runs/x        # continue a run saved with --train.save_state true
-    jaxrl-stack train ... --train.save_state true --time-limit 3600   # stop within the hour, resumable
+    jaxrl-stack train --resume runs/x        # continue a stopped, killed or interrupted run
+    jaxrl-stack train ... --time-limit 3600  # stop within the hour, resumable
+    jaxrl-stack train ... --log tensorboard  # also TensorBoard event files (or wandb)
     jaxrl-stack eval --run-dir runs/x [--episodes 50] [--env.triplet 3] [--json] [--video]
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
@@ -19,15 +20,17 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
 import textwrap
 import time
 from pathlib import Path
 
-from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, env_spec, field_docs, load_run_config,
+from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, field_docs, load_run_config,
                                 parse_overrides, read_run_json, resolve)
 
 COMPILE_CACHE_ENV = "JAXRL_COMPILE_CACHE"
+SAVE_EVERY_MINUTES = 10.0  # train.SAVE_EVERY_MINUTES, without importing JAX for --help
 OPTIONS_HELP = ("options: any --agent.NAME VALUE, --env.NAME VALUE or --train.NAME VALUE; "
                 "`jaxrl-stack list --agent AGENT`, `list --env ENV` and `list --train` show each one "
                 "with its default and what it does.")
@@ -63,14 +66,20 @@ def _parser():
         s.add_argument("--no-progress", action="store_true", help="no progress bar")
         s.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                        help="stop at the last evaluation whose next chunk would end after this many seconds, "
-                            "saving state.npz there with --train.save_state true (resume with --resume)")
+                            "saving state.npz there (resume with --resume)")
+        s.add_argument("--save-every", type=float, default=SAVE_EVERY_MINUTES, metavar="MINUTES",
+                       help=f"save the full state (state.npz) at the first evaluation after every this many "
+                            f"minutes (default {SAVE_EVERY_MINUTES:g}; 0: off). SIGINT, SIGTERM and --time-limit "
+                            f"always save it; --train.save_state true also saves after evaluations")
+        s.add_argument("--log", default="csv", metavar="LOGGERS",
+                       help="where metrics go besides metrics.csv: tensorboard, wandb (comma-separated)")
         _add_compile_cache(s)
         if name == "sweep":
             s.add_argument("--seeds", type=int, required=True, help="number of seeds, run as one vmapped program")
         else:
             s.add_argument("--resume", default=None, metavar="RUN_DIR",
-                           help="continue a run (or sweep) saved with --train.save_state true; "
-                                "its config.json gives every option")
+                           help="continue a run (or sweep) from its state.npz; its config.json gives every option")
+        s.add_argument("--overwrite", action="store_true", help="replace the run that --run-dir already holds")
     e = sub.add_parser("eval", help="evaluate a saved run, on its own env or with env options changed",
                        epilog="--env.NAME VALUE changes that env option of the run's saved config (e.g. "
                               "--env.triplet 3); everything else stays as trained. `jaxrl-stack list --env ENV` "
@@ -121,17 +130,21 @@ def _resume(args, rest):
     run_dir = Path(args.resume)
     cfg = read_run_json(run_dir)
     given = rest + [f"--{k.replace('_', '-')}" for k in ("total_steps", "num_envs", "run_dir")
-                    if getattr(args, k) is not None]
+                    if getattr(args, k) is not None] + (["--overwrite"] if args.overwrite else [])
     if given:
         raise ConfigError(f"--resume takes every option from {run_dir / 'config.json'}; drop {' '.join(given)}")
     return load_run_config(run_dir), run_dir, cfg.get("seeds") or 0
 
 
 def _train(args, rest):
+    from jaxrl_stack import loggers
     from jaxrl_stack import train as train_mod
 
     if args.time_limit is not None and not args.time_limit > 0:
         raise ConfigError(f"--time-limit {args.time_limit:g} must be > 0 seconds")
+    if not args.save_every >= 0:
+        raise ConfigError(f"--save-every {args.save_every:g} must be >= 0 minutes (0: off)")
+    loggers.parse(args.log)  # a missing package is a one-line error before anything is built
     if getattr(args, "resume", None):
         run, run_dir, seeds = _resume(args, rest)
         print(f"run folder: {run_dir}", file=sys.stderr)
@@ -153,7 +166,8 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
     try:
         stop_at = time.time() + args.time_limit if args.time_limit else None
         final = train_mod.train(run, run_dir, progress=not args.no_progress, seeds=seeds,
-                                log=lambda m: print(m, file=sys.stderr), resume=resume, stop_at=stop_at)
+                                log=lambda m: print(m, file=sys.stderr), resume=resume, stop_at=stop_at,
+                                overwrite=args.overwrite, save_every_minutes=args.save_every, log_to=args.log)
     except train_mod.TrainingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -162,7 +176,8 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
     ev = final.get("eval_return")
     print(json.dumps(dict(run_dir=str(run_dir), env_steps=final.get("env_steps"), eval_return=ev,
                           **({"stopped": True} if final.get("stopped") else {}))))
-    return 0
+    reason = final.get("stop_reason", "")
+    return 128 + signal.Signals[reason].value if reason in ("SIGINT", "SIGTERM") else 0
 
 
 def _eval(args, rest):
@@ -188,22 +203,17 @@ def _eval(args, rest):
 
     import jax
 
-    import envs
-    from jaxrl_stack import agents, checkpoint, loop
+    from jaxrl_stack.train import Runner
 
-    module = agents.get(run.agent)
-    env = envs.make(run.env, **run.env_options)
-    spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
-    state = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
+    # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
+    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)))
     try:
-        state = checkpoint.restore(ckpt, state)
+        state = runner.restore_agent(ckpt)
     except Exception as e:  # orbax's own errors are long; what matters is that this folder's checkpoint is unusable
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ConfigError(f"the checkpoint in {run_dir} cannot be restored for its config.json: damaged, or "
                           f"written by another run ({first[:200]})") from None
-    # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
-    program = loop.build(env, module, run.agent_config, dataclasses.replace(run.train, demo_envs=0), spec=spec)
-    out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(run.seed + 20_000)))
+    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(run.seed + 20_000)))
     result = dict(episodes=args.episodes, return_mean=float(out["eval_return"]),
                   return_std=float(out["eval_return_std"]))
     if "eval_success" in out:
@@ -213,7 +223,7 @@ def _eval(args, rest):
     if args.video:
         from jaxrl_stack.video import record
 
-        result["video"] = str(record(env, module, state, run_dir, size=args.video_size, seed=run.seed))
+        result["video"] = str(record(runner.env, runner.agent, state, run_dir, size=args.video_size, seed=run.seed))
     if args.json:
         print(json.dumps(dict(result, run_dir=str(run_dir), env=run.env, changed_env_options=changed,
                               config=run.to_json())))

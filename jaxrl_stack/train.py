@@ -1,15 +1,22 @@
-"""The host loop: compile the chunk once, run it, evaluate, log, checkpoint.
+"""The host loop: the `Runner` (build, compile, chunk, pre-train, evaluate, run with callbacks) and
+`train`, which runs one into a run folder.
 
-One run folder holds config.json, metrics.csv, returns.png and checkpoint/.
-A seed sweep runs the same program vmapped over seeds and writes one
-metrics.csv per seed plus summary.csv (mean and std over seeds).
+    runner = Runner(run)                    # builds the program; a bad config raises ConfigError here
+    carry = runner.init()
+    runner.compile(carry)                   # optional: `run` compiles what is not compiled yet
+    outcome = runner.run(carry, callbacks=[my_fn, loggers.TensorBoardLogger(d)])
+
+A seed sweep is `Runner(run, seeds=S)`: the same steps vmapped over a leading seed axis of the carry.
+`train(run, run_dir)` adds the run folder: config.json, metrics.csv (per seed plus summary.csv for a
+sweep), returns.png, checkpoint/ (orbax), state.npz (the full state, for `--resume`), final.json.
 """
 from __future__ import annotations
 
-import csv
 import json
-import math
+import shutil
+import signal
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -19,48 +26,23 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from jaxrl_stack import agents, checkpoint, loop
-from jaxrl_stack.config import ConfigError, RunConfig, check_replay
+from jaxrl_stack import agents, checkpoint, loggers, loop
+from jaxrl_stack.config import ConfigError, RunConfig, check_replay, env_spec
+from jaxrl_stack.loggers import Callback, Evaluation, Outcome
+
+SAVE_EVERY_MINUTES = 10.0
+"""Default period of the full-state saves (state.npz) of `train`, in minutes of wall clock; 0 turns them off."""
 
 
 class TrainingError(RuntimeError):
     """Training stopped on a bad value (NaN/inf) in the metrics."""
 
 
-class MetricsWriter:
-    """Appends rows to metrics.csv and flushes each one, so an interrupted run keeps its rows."""
-
-    def __init__(self, path: Path, columns, keep_until: float | None = None):
-        """`keep_until` (resuming): keep the file's rows up to that many env steps and append after them."""
-        self.columns = list(columns)
-        kept = []
-        if keep_until is not None and Path(path).exists():
-            kept = [r for r in csv.DictReader(open(path)) if float(r["env_steps"]) <= keep_until]
-        self.file = open(path, "w", newline="")
-        self.writer = csv.DictWriter(self.file, fieldnames=self.columns, extrasaction="ignore")
-        self.writer.writeheader()
-        for r in kept:
-            self.writer.writerow(r)
-        self.file.flush()
-
-    def write(self, row: dict):
-        self.writer.writerow({k: _fmt(row.get(k, "")) for k in self.columns})
-        self.file.flush()
-
-    def close(self):
-        self.file.close()
-
-
-def _fmt(v):
-    if isinstance(v, float):
-        return "" if math.isnan(v) else f"{v:.6g}"
-    return v
-
-
 def build(run: RunConfig):
+    """(env, agent module, env spec, loop.Program) of a run; raises ConfigError before compiling anything."""
     env = envs.make(run.env, **run.env_options)
     module = agents.get(run.agent)
-    spec = envs.spec(env)
+    spec = env_spec(run.env, **run.env_options)  # traced once per (env, options), shared with resolve's checks
     check_replay(run.train, module, run.agent_config, spec.action_repeat)
     program = loop.build(env, module, run.agent_config, run.train, spec=spec, demo_act=demo_policy(run, spec))
     return env, module, spec, program
@@ -78,82 +60,16 @@ def demo_policy(run: RunConfig, spec):
     return lambda obs, key: oracle.act(state, (), obs, None, key, False)[0]
 
 
-STATE_FILE = "state.npz"
-
-
-def save_state(path: Path, carry, env_steps: int, wall_time: float):
-    """The whole training carry as numbered arrays, written to a temporary file and then renamed."""
-    leaves = [np.asarray(x) for x in jax.tree.leaves(jax.device_get(carry))]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, env_steps=env_steps, wall_time=wall_time, **{f"leaf_{i}": x for i, x in enumerate(leaves)})
-    tmp.replace(path)
-
-
-def load_state(path: Path, template):
-    """Restores a carry saved by `save_state` into the structure of `template`; returns (carry, env_steps, wall)."""
-    leaves, treedef = jax.tree.flatten(template)
-    with np.load(path) as data:
-        saved = [data[f"leaf_{i}"] for i in range(sum(k.startswith("leaf_") for k in data.files))]
-        env_steps, wall = int(data["env_steps"]), float(data["wall_time"])
-    if len(saved) != len(leaves):
-        raise ConfigError(f"{path} holds {len(saved)} arrays but this run's state has {len(leaves)}; "
-                          f"was it written by a run with another configuration?")
-    restored = []
-    for i, (x, ref) in enumerate(zip(saved, leaves)):
-        if x.shape != ref.shape:
-            raise ConfigError(f"{path}: array {i} has shape {x.shape}, this run's state needs {ref.shape}")
-        if x.dtype != ref.dtype:
-            x = x.view(ref.dtype)  # e.g. bfloat16, stored as raw 2-byte values
-        restored.append(jnp.asarray(x))
-    return jax.tree.unflatten(treedef, restored), env_steps, wall
-
-
-def _check_finite(metrics: dict, env_steps: int, seed_label: str = ""):
-    """Raises on a non-finite metric; returns (episode_return, every eval_return* column) are not checked:
-    they are the env's sums, and episode_return is NaN in a chunk where no episode ended."""
+def check_finite(metrics: dict, env_steps: int, where: str = ""):
+    """Raises TrainingError on a non-finite metric. Returns (episode_return, every eval_return* column)
+    are not checked: they are the env's sums, and episode_return is NaN in a chunk where no episode ended."""
     for name, value in metrics.items():
         if "return" in name:
             continue
         v = np.asarray(value)
         if not np.all(np.isfinite(v)):
-            raise TrainingError(f"non-finite {name} ({v.tolist()}) at env step {env_steps}{seed_label}; "
+            raise TrainingError(f"non-finite {name} ({v.tolist()}) at env step {env_steps}{where}; "
                                 f"the run folder keeps everything written before it")
-
-
-def plot(run_dir: Path):
-    """returns.png: training and evaluation return against environment steps."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return
-    path = run_dir / "metrics.csv"
-    if not path.exists():
-        return
-    rows = list(csv.DictReader(open(path)))
-    if not rows:
-        return
-    steps = [float(r["env_steps"]) for r in rows]
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    for col in ("episode_return", "eval_return", "eval_return_sampled"):
-        pts = [(s, float(r[col])) for s, r in zip(steps, rows) if r.get(col)]
-        if pts:
-            ax.plot(*zip(*pts), label=col, marker="o" if col.startswith("eval") else None)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("return")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(run_dir / "returns.png", dpi=100)
-    plt.close(fig)
-
-
-def eval_keys_like(key, seeds: int):
-    """The evaluation key(s) of one chunk: one key, or one per seed for a sweep."""
-    return jax.random.split(key, seeds) if seeds > 0 else key
 
 
 def compile_side_by_side(programs: dict) -> dict:
@@ -164,172 +80,434 @@ def compile_side_by_side(programs: dict) -> dict:
         return dict(zip(lowered, pool.map(lambda lo: lo.compile(), lowered.values())))
 
 
-def _progress(total, disable):
-    from tqdm import tqdm
+class StopSignals:
+    """While active (in the main thread), SIGINT and SIGTERM ask the run to stop at its next evaluation,
+    where it saves; a second signal raises KeyboardInterrupt at once."""
 
-    return tqdm(total=total, unit="step", unit_scale=True, dynamic_ncols=True, disable=disable, file=sys.stderr,
-                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
+    def __init__(self, log):
+        self.log, self.received, self.next_env_steps, self._old = log, None, None, {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+    def _handle(self, signum, frame):
+        name = signal.Signals(signum).name
+        if self.received is not None:
+            raise KeyboardInterrupt
+        self.received = name
+        at = f", at env step {self.next_env_steps}" if self.next_env_steps is not None else ""
+        self.log(f"{name}: stopping at the next evaluation{at}, to save the run there; {name} again stops at once")
 
 
-def train(run: RunConfig, run_dir, progress: bool = True, seeds: int = 0, log=print, resume: bool = False,
-          stop_at: float | None = None) -> dict:
-    """Runs training; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1.
+def _usable(carry) -> bool:
+    return carry is not None and not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(carry))
 
-    `resume` continues the run saved in `run_dir` (see `TrainConfig.save_state`) from its last
-    evaluation, with the same results as a run that was never stopped.
-    `stop_at` (a `time.time()` value) ends the run early, at the last evaluation before it whose next
-    chunk (timed as the one before) would end after it; the state is saved there when
-    `save_state` is on, and the returned metrics get `stopped=True`.
-    Returns the final metrics (per seed for a sweep). Raises TrainingError on a NaN.
+
+class Runner:
+    """One run's compiled program and its schedule, as public steps.
+
+    `init` makes the carry, `compile` compiles the chunk, the evaluation and the pre-training side by
+    side, `chunk` runs one chunk, `pretrain_due` / `pretrain` are the warm-up and pre-training
+    schedule, `evaluate` runs the evaluation episodes, `advance` does all of that for one evaluation
+    row, and `run` loops over the rows with callbacks. `seeds > 0` is a vmapped sweep of seeds
+    run.seed .. run.seed + seeds - 1, every step on a leading seed axis.
+    """
+
+    def __init__(self, run: RunConfig, seeds: int = 0):
+        self.config, self.seeds = run, seeds
+        self.env, self.agent, self.spec, self.program = build(run)  # ConfigError before anything compiles
+        p = self.program
+        self.seed_list = [run.seed + i for i in range(seeds)] if seeds > 0 else None
+        self.num_chunks = p.num_chunks
+        self.env_steps_per_chunk = p.steps_per_chunk * p.env_steps_per_iteration
+        self.total_steps = p.num_chunks * self.env_steps_per_chunk  # per seed
+        self.warmup_iterations = -(-run.train.warmup_steps // p.env_steps_per_iteration)
+        self.columns = ["env_steps", "wall_time", "sps", "episode_return", *p.eval_names, "episodes", "updates",
+                        *p.metric_names]
+        over_seeds = jax.vmap if self.seed_list else (lambda f: f)
+        self._init = jax.jit(over_seeds(p.init))
+        self._chunk = jax.jit(over_seeds(p.chunk), donate_argnums=0)
+        self._evaluate = jax.jit(over_seeds(p.evaluate))
+        self._pretrain = jax.jit(over_seeds(p.pretrain), donate_argnums=0) if p.pretrain else None
+        self.compiled = False
+        self.outcome = None  # how the last `run` ended
+
+    # ------------------------------------------------------------ the steps
+
+    def keys(self):
+        """The init key, or one per seed."""
+        if self.seed_list:
+            return jax.vmap(jax.random.PRNGKey)(jnp.asarray(self.seed_list))
+        return jax.random.PRNGKey(self.config.seed)
+
+    def init(self):
+        """The carry at env step 0."""
+        return self._init(self.keys())
+
+    def abstract_carry(self):
+        """The carry's shapes and dtypes (jax.ShapeDtypeStruct), without computing or compiling it."""
+        return jax.eval_shape(self._init, self.keys())
+
+    def eval_keys(self, start_chunk: int = 0):
+        """The evaluation key(s) of chunk start_chunk + 1, start_chunk + 2, ...: one key, or one per seed."""
+        key = jax.random.PRNGKey(self.config.seed + 10_000)
+        for _ in range(start_chunk):
+            key, _ = jax.random.split(key)
+        while True:
+            key, k = jax.random.split(key)
+            yield jax.random.split(k, self.seeds) if self.seed_list else k
+
+    def compile(self, carry) -> float:
+        """Compiles the chunk, the evaluation and (when still due) the pre-training side by side for
+        this carry's shapes; returns the seconds it took (0 when already compiled)."""
+        if self.compiled:
+            return 0.0
+        start = time.perf_counter()
+        programs = dict(chunk=(self._chunk, (carry,)), evaluate=(self._evaluate, (carry.agent, next(self.eval_keys()))))
+        if self._pretrain is not None and not bool(np.all(carry.pretrained)):
+            programs["pretrain"] = (self._pretrain, (carry,))
+        out = compile_side_by_side(programs)
+        self._chunk, self._evaluate = out["chunk"], out["evaluate"]
+        self._pretrain = out.get("pretrain", self._pretrain)
+        self.compiled = True
+        return time.perf_counter() - start
+
+    def chunk(self, carry):
+        """One compiled chunk (steps_per_chunk vectorised env steps with their updates): (carry, metrics).
+        The carry passed in is donated: use the one returned."""
+        return self._chunk(carry)
+
+    def pretrain_due(self, carry, chunks_done: int) -> bool:
+        """Whether the model pre-training runs after `chunks_done` chunks: the agent has one, warm-up
+        has ended by then, and it has not run yet. The single place that schedules it."""
+        iteration = self.program.steps_per_chunk * chunks_done
+        return (self._pretrain is not None and iteration >= self.warmup_iterations
+                and not bool(np.all(carry.pretrained)))
+
+    def pretrain(self, carry):
+        """The agent's model pre-training on the replay collected so far: (carry, metrics)."""
+        return self._pretrain(carry)
+
+    def evaluate(self, agent_state, key):
+        """Evaluation episodes of the agent state: {eval_return, eval_return_std, ...} (device values)."""
+        return self._evaluate(agent_state, key)
+
+    def advance(self, carry, chunk_index: int, eval_key, on_pretrain=None):
+        """Chunk `chunk_index` (0-based), the pre-training when it is due after it, and the evaluation:
+        (carry, Evaluation without its timing since the last row). Raises TrainingError on a NaN."""
+        t0 = time.perf_counter()
+        carry, metrics = self.chunk(carry)
+        jax.block_until_ready(metrics)
+        chunk_s = time.perf_counter() - t0
+        env_steps = (chunk_index + 1) * self.env_steps_per_chunk
+        pretrain_s = 0.0
+        if self.pretrain_due(carry, chunk_index + 1):
+            if on_pretrain:
+                on_pretrain(None, env_steps)
+            t = time.perf_counter()
+            carry, pre = self.pretrain(carry)
+            pre = jax.device_get(pre)  # waits for the pre-training program
+            pretrain_s = time.perf_counter() - t
+            check_finite(pre, env_steps, " during pre-training")
+            if on_pretrain:
+                on_pretrain(pre, env_steps)
+        t = time.perf_counter()
+        ev = self.evaluate(carry.agent, eval_key)
+        metrics = jax.device_get(dict(metrics, **ev))
+        eval_s = time.perf_counter() - t
+        check_finite(metrics, env_steps)
+        return carry, Evaluation(chunk=chunk_index + 1, env_steps=env_steps, wall_time=0.0, sps=0.0, metrics=metrics,
+                                 seeds=self.seed_list, chunk_s=chunk_s, pretrain_s=pretrain_s, eval_s=eval_s,
+                                 carry=carry)
+
+    def agent_state(self, carry, seed_index: int | None = None):
+        """The carry's agent state (of one seed of a sweep, with seed_index)."""
+        if seed_index is None:
+            return carry.agent
+        return jax.tree.map(lambda x: x[seed_index], carry.agent)
+
+    def restore_agent(self, path):
+        """An agent state restored from an orbax checkpoint written by a run of this configuration."""
+        template = self.agent.init(jax.random.PRNGKey(0), self.spec, self.config.agent_config)
+        return checkpoint.restore(path, template)
+
+    # ------------------------------------------------------------ the loop
+
+    def run(self, carry, callbacks=(), start_chunk: int = 0, wall_time: float = 0.0, stop_at: float | None = None,
+            log=print) -> Outcome:
+        """Runs chunks start_chunk .. num_chunks - 1 from `carry`, one evaluation row after each.
+
+        Each callback (a `loggers.Callback`, or a function of one `Evaluation`) sees every row, in the
+        order given; one that returns True stops the run after that row. SIGINT and SIGTERM stop it
+        after the current chunk's row (a second one at once, as KeyboardInterrupt). `stop_at` (a
+        `time.time()` value) stops it at the last row whose next chunk, timed as the one before
+        without its pre-training, would end after it. `wall_time` is the seconds that earlier parts of
+        a resumed run took. Returns the Outcome that every callback's on_end got; re-raises an error
+        (TrainingError on a NaN, KeyboardInterrupt) after the callbacks' on_end.
+        """
+        callbacks = [loggers.as_callback(c) for c in callbacks]
+        env_steps = start_chunk * self.env_steps_per_chunk
+        start = time.perf_counter() - wall_time
+        last_time, last_steps = time.perf_counter(), env_steps
+        last, outcome = None, None
+
+        def each(hook, *args):
+            return [getattr(cb, hook)(self, *args) for cb in callbacks]
+
+        def on_pretrain(metrics, steps):
+            if metrics is None:
+                each("on_phase", "pre-training")
+            else:
+                log(f"pre-training done at env step {steps}: " +
+                    ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in metrics.items()))
+                each("on_pretrain", steps, metrics)
+
+        stops = StopSignals(log)
+        try:
+            with stops:
+                each("on_start", env_steps)
+                each("on_phase", "compiling")
+                stops.next_env_steps = env_steps + self.env_steps_per_chunk
+                self.compile(carry)
+                each("on_phase", "training")
+                reason = None if start_chunk < self.num_chunks else "nothing left to run"
+                if stops.received:
+                    reason = stops.received
+                keys = self.eval_keys(start_chunk)
+                for i in range(start_chunk, self.num_chunks):
+                    if reason:
+                        break
+                    stops.next_env_steps = (i + 1) * self.env_steps_per_chunk
+                    chunk_start = time.time()
+                    carry, ev = self.advance(carry, i, next(keys), on_pretrain)
+                    env_steps = ev.env_steps
+                    now = time.perf_counter()
+                    ev.wall_time = now - start
+                    ev.sps = (env_steps - last_steps) * max(self.seeds, 1) / (now - last_time)
+                    last_time, last_steps, last = now, env_steps, ev
+                    asked = any(bool(r) for r in each("on_evaluation", ev))
+                    if ev.pretrain_s:
+                        each("on_phase", "training")
+                    clock = time.time()
+                    if i + 1 >= self.num_chunks:
+                        break
+                    if stops.received:
+                        reason = stops.received
+                    elif asked:
+                        reason = "a callback asked to stop"
+                    elif stop_at is not None and clock + (clock - chunk_start - ev.pretrain_s) > stop_at:
+                        reason = "the next chunk would pass the time limit"
+            status = "stopped" if reason and env_steps < self.total_steps else "finished"
+            outcome = Outcome(status=status, reason=reason or "", env_steps=env_steps, carry=carry, last=last)
+        except KeyboardInterrupt:
+            outcome = Outcome("interrupted", "KeyboardInterrupt", env_steps, carry if _usable(carry) else None, last)
+            self._end(callbacks, outcome, log)
+            raise
+        except BaseException as e:
+            outcome = Outcome("failed", str(e) or type(e).__name__, env_steps, None, last)
+            self._end(callbacks, outcome, log)
+            raise
+        self._end(callbacks, outcome, log)
+        return outcome
+
+    def _end(self, callbacks, outcome, log):
+        self.outcome = outcome
+        for cb in callbacks:
+            try:
+                cb.on_end(self, outcome)
+            except Exception as e:  # one callback's failure must not hide the run's outcome or the others
+                if outcome.status in ("finished", "stopped"):
+                    raise
+                log(f"warning: {type(cb).__name__} at the end of the run: {e}")
+
+
+# ---------------------------------------------------------------- the run folder
+
+class StateSaver(Callback):
+    """Saves the full training state to state.npz: every `every_s` seconds of wall clock (at the first
+    evaluation after; 0: never), after every `every_evaluations`-th evaluation (0: never), and when the
+    run stops (a signal, the time limit or a callback). At the end of a finished run the state is saved
+    too when `keep` (train.save_state), and otherwise removed: the run is done and a pixel replay is large."""
+
+    def __init__(self, path: Path, config_hash: str, every_s: float, every_evaluations: int, keep: bool, log=print):
+        self.path, self.hash, self.every_s, self.every_evaluations, self.keep = (
+            Path(path), config_hash, every_s, every_evaluations, keep)
+        self.log, self.saved_at, self.last = log, None, time.monotonic()
+
+    def save(self, carry, env_steps, wall_time):
+        checkpoint.save_state(self.path, carry, env_steps, round(wall_time, 2), self.hash)
+        self.saved_at, self.last = env_steps, time.monotonic()
+
+    def on_start(self, runner, env_steps):
+        self.saved_at, self.last = (env_steps if env_steps else None), time.monotonic()
+
+    def on_evaluation(self, runner, ev):
+        by_count = self.every_evaluations and ev.chunk % self.every_evaluations == 0
+        by_clock = self.every_s and time.monotonic() - self.last >= self.every_s
+        if by_count or by_clock:
+            self.save(ev.carry, ev.env_steps, ev.wall_time)
+
+    def on_end(self, runner, outcome):
+        if outcome.status == "stopped" and outcome.carry is not None and self.saved_at != outcome.env_steps:
+            wall = outcome.last.wall_time if outcome.last else 0.0
+            self.save(outcome.carry, outcome.env_steps, wall)
+        if outcome.status == "finished":
+            if self.keep and self.saved_at != outcome.env_steps and outcome.last is not None:
+                self.save(outcome.carry, outcome.env_steps, outcome.last.wall_time)
+            elif not self.keep:
+                self.path.unlink(missing_ok=True)
+
+
+class Checkpointer(Callback):
+    """The orbax checkpoint of the agent state (each seed's, for a sweep) when the run ends with a usable state."""
+
+    def __init__(self, run_dir: Path, log=print):
+        self.run_dir, self.log = Path(run_dir), log
+
+    def on_end(self, runner, outcome):
+        if outcome.carry is None:
+            return
+        try:
+            if runner.seed_list:
+                for i, d in enumerate(loggers.seed_folders(self.run_dir, runner.seed_list)):
+                    checkpoint.save(d / "checkpoint", runner.agent_state(outcome.carry, i))
+            else:
+                checkpoint.save(self.run_dir / "checkpoint", runner.agent_state(outcome.carry))
+        except Exception as e:  # a failed save must not hide the run's own outcome
+            print(f"warning: checkpoint not saved: {e}", file=sys.stderr)
+
+
+RUN_FILES = ("config.json", "metrics.csv", "summary.csv", "final.json", "returns.png", checkpoint.STATE_FILE,
+             checkpoint.STATE_FILE + ".tmp", loggers.WandbLogger.ID_FILE)
+
+
+def holds_run(run_dir: Path) -> bool:
+    """Whether a folder already holds a training run (its config.json or metrics.csv)."""
+    return (Path(run_dir) / "config.json").exists() or (Path(run_dir) / "metrics.csv").exists()
+
+
+def clear_run(run_dir: Path):
+    """Removes what a run wrote into a folder (and nothing else): for `--overwrite`."""
+    run_dir = Path(run_dir)
+    for name in RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    for path in list(run_dir.glob("events.out.tfevents.*")):
+        path.unlink()
+    for path in [run_dir / "checkpoint", run_dir / "wandb", *run_dir.glob("seed_*")]:
+        if path.is_dir() and (path.name != path.name.rstrip("0123456789") or path.name in ("checkpoint", "wandb")):
+            shutil.rmtree(path)
+
+
+def _resume_hint(run_dir) -> str:
+    return f"resume with: jaxrl-stack train --resume {run_dir}"
+
+
+def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bool = True, log=print,
+          resume: bool = False, overwrite: bool = False, stop_at: float | None = None,
+          save_every_minutes: float = SAVE_EVERY_MINUTES, log_to=("csv",)) -> dict:
+    """Runs training into `run_dir`; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1.
+
+    `callbacks` run after the run folder's own (metrics.csv and the loggers named in `log_to`: "tensorboard",
+    "wandb"; the state saves; the orbax checkpoint; the progress bar), at each evaluation row and at
+    the end (see `Runner.run`). A folder that already holds a run is refused unless `resume` (continue
+    it from its state.npz, with the rows an unbroken run writes) or `overwrite` (replace it).
+
+    The full state (state.npz) is saved every `save_every_minutes` of wall clock (0: not by the clock),
+    after every train.save_state_every-th evaluation with train.save_state, and whenever the run stops
+    early: SIGINT, SIGTERM, `stop_at` (a `time.time()` value; see `Runner.run`) or a callback. A stop
+    logs "resume with: jaxrl-stack train --resume DIR" and returns the metrics with stopped=True.
+    Returns the final metrics (per seed for a sweep). Raises TrainingError on a NaN, ConfigError
+    (one line) on a bad configuration or run folder, before anything is compiled or written.
     """
     run_dir = Path(run_dir)
-    _, _, spec, program = build(run)  # raises ConfigError before anything is compiled or written
-    chunk_steps = program.steps_per_chunk * program.env_steps_per_iteration
-    total = program.num_chunks * chunk_steps
-    if resume and not (run_dir / STATE_FILE).exists():
-        raise ConfigError(f"no {STATE_FILE} in {run_dir} to resume from; runs save it with --train.save_state true")
+    if save_every_minutes < 0:
+        raise ConfigError(f"save every {save_every_minutes:g} minutes must be >= 0 (0: not by the clock)")
+    folder_loggers = loggers.make(log_to, run_dir)  # a missing package is a one-line error, first
+    runner = Runner(run, seeds)
+    state_path = run_dir / checkpoint.STATE_FILE
+    cfg = dict(run.to_json(), seeds=seeds or None, action_repeat=runner.spec.action_repeat,
+               episode_length=runner.spec.episode_length, steps_per_chunk=runner.program.steps_per_chunk,
+               num_chunks=runner.num_chunks)
+    env_steps, wall = 0, 0.0
+    if resume and overwrite:
+        raise ConfigError("--resume continues a run and --overwrite replaces it; give one of them")
     if resume:
-        with np.load(run_dir / STATE_FILE) as saved:
-            saved_steps = int(saved["env_steps"])
-        if saved_steps >= total:
-            raise ConfigError(f"the run in {run_dir} already finished ({saved_steps} of {total} env steps)")
+        if not (run_dir / "config.json").exists():
+            raise ConfigError(f"no config.json in {run_dir}; --resume takes the folder of a training run")
+        saved_cfg = json.load(open(run_dir / "config.json"))
+        _check_same_run(cfg, saved_cfg, run_dir)
+        cfg = saved_cfg
+        if (run_dir / "final.json").exists():
+            done = json.load(open(run_dir / "final.json")).get("env_steps", runner.total_steps)
+            raise ConfigError(f"the run in {run_dir} already finished ({done} of {runner.total_steps} env steps)")
+        if not state_path.exists():
+            raise ConfigError(f"no {checkpoint.STATE_FILE} in {run_dir} to resume from: the run stopped before "
+                              f"its first save (every {SAVE_EVERY_MINUTES:g} minutes, on SIGINT or SIGTERM, at "
+                              f"--time-limit, or after evaluations with --train.save_state true); start it "
+                              f"again with --overwrite")
+        env_steps, wall = checkpoint.state_info(state_path, checkpoint.config_hash(cfg))
+        if env_steps >= runner.total_steps:
+            raise ConfigError(f"the run in {run_dir} already finished ({env_steps} of {runner.total_steps} env steps)")
+    elif holds_run(run_dir):
+        if not overwrite:
+            raise ConfigError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, replace it "
+                              f"with --overwrite, or give another --run-dir")
+        clear_run(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    config_hash = checkpoint.config_hash(cfg)
     if not resume:
         with open(run_dir / "config.json", "w") as f:
-            json.dump(dict(run.to_json(), seeds=seeds or None, action_repeat=spec.action_repeat,
-                           episode_length=spec.episode_length, steps_per_chunk=program.steps_per_chunk,
-                           num_chunks=program.num_chunks), f, indent=2)
+            json.dump(cfg, f, indent=2)
 
-    sweep = seeds > 0
-    if sweep:
-        keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(run.seed, run.seed + seeds))
-        init = jax.jit(jax.vmap(program.init))
-        chunk = jax.jit(jax.vmap(program.chunk), donate_argnums=0)
-        evaluate = jax.jit(jax.vmap(program.evaluate))
-        pretrain = jax.jit(jax.vmap(program.pretrain), donate_argnums=0) if program.pretrain else None
-    else:
-        keys = jax.random.PRNGKey(run.seed)
-        init = jax.jit(program.init)
-        chunk = jax.jit(program.chunk, donate_argnums=0)
-        evaluate = jax.jit(program.evaluate)
-        pretrain = jax.jit(program.pretrain, donate_argnums=0) if program.pretrain else None
-
-    columns = ["env_steps", "wall_time", "sps", "episode_return", *program.eval_names, "episodes", "updates",
-               *program.metric_names]
-    seed_dirs = [run_dir / f"seed_{run.seed + i}" for i in range(seeds)] if sweep else [run_dir]
-    for d in seed_dirs:
-        d.mkdir(parents=True, exist_ok=True)
-    carry = init(keys)
-    eval_key = jax.random.PRNGKey(run.seed + 10_000)
-    env_steps, wall0, first_chunk = 0, 0.0, 0
     if resume:
-        carry, env_steps, wall0 = load_state(run_dir / STATE_FILE, carry)
-        first_chunk = env_steps // chunk_steps
-        for _ in range(first_chunk):  # the evaluation keys the earlier chunks used
-            eval_key, _ = jax.random.split(eval_key)
+        carry, env_steps, wall = checkpoint.load_state(state_path, runner.abstract_carry(), config_hash, warn=log)
         log(f"resuming {run_dir} at env step {env_steps}")
-    keep = env_steps if resume else None
-    writers = [MetricsWriter(d / "metrics.csv", columns, keep) for d in seed_dirs]
-    summary = None
-    if sweep:
-        summary = MetricsWriter(run_dir / "summary.csv", ["env_steps", "wall_time", "sps", "eval_return_mean",
-                                                          "eval_return_std", "episode_return_mean"], keep)
-
-    bar = _progress(total, not progress)
-    bar.update(env_steps)
-    start = time.perf_counter() - wall0
-    last_time, last_steps = time.perf_counter(), env_steps
-    last = {}
-    warmup_iterations = -(-run.train.warmup_steps // program.env_steps_per_iteration)
-    every = run.train.save_state_every
-    stopped = False
+    else:
+        carry = runner.init()
+    saver = StateSaver(state_path, config_hash, 60 * save_every_minutes, run.train.save_state_every
+                       if run.train.save_state else 0, keep=run.train.save_state, log=log)
+    own = [*folder_loggers, saver]
+    if run.train.checkpoint:
+        own.append(Checkpointer(run_dir, log))
+    if progress:
+        own.append(loggers.ProgressBar())
+    start = time.perf_counter() - wall
     try:
-        programs = dict(chunk=(chunk, (carry,)), evaluate=(evaluate, (carry.agent, eval_keys_like(eval_key, seeds))))
-        if pretrain is not None and not bool(np.all(carry.pretrained)):
-            programs["pretrain"] = (pretrain, (carry,))
-        bar.set_description("compiling")
-        compiled = compile_side_by_side(programs)
-        chunk, evaluate, pretrain = compiled["chunk"], compiled["evaluate"], compiled.get("pretrain", pretrain)
-        bar.set_description("")
-        for i in range(first_chunk, program.num_chunks):
-            chunk_start, pretrain_s = time.time(), 0.0
-            carry, metrics = chunk(carry)
-            iteration = program.steps_per_chunk * (i + 1)
-            env_steps = iteration * program.env_steps_per_iteration
-            if pretrain is not None and iteration >= warmup_iterations and not bool(np.all(carry.pretrained)):
-                bar.set_description("model pre-training")
-                pre_start = time.time()
-                carry, pre_metrics = pretrain(carry)
-                pre_metrics = jax.device_get(pre_metrics)  # waits for the pre-training program
-                pretrain_s = time.time() - pre_start
-                _check_finite(pre_metrics, env_steps, " during pre-training")
-                log(f"pre-training done at env step {env_steps}: " +
-                    ", ".join(f"{k}={float(np.mean(v)):.4g}" for k, v in pre_metrics.items()))
-            eval_key, k = jax.random.split(eval_key)
-            ev = evaluate(carry.agent, eval_keys_like(k, seeds))
-            metrics = jax.device_get(dict(metrics, **ev))
-            now = time.perf_counter()
-            sps = (env_steps - last_steps) * max(seeds, 1) / (now - last_time)
-            last_time, last_steps = now, env_steps
-            _check_finite(metrics, env_steps)
-            for s, w in enumerate(writers):
-                row = {k: float(np.asarray(v)[s] if sweep else v) for k, v in metrics.items()}
-                row.update(env_steps=env_steps, wall_time=round(now - start, 2), sps=round(sps, 1))
-                w.write(row)
-                last = row if not sweep else last
-            if sweep:
-                er = np.asarray(metrics["eval_return"])
-                summary.write(dict(env_steps=env_steps, wall_time=round(now - start, 2), sps=round(sps, 1),
-                                   eval_return_mean=float(er.mean()), eval_return_std=float(er.std()),
-                                   episode_return_mean=float(np.nanmean(metrics["episode_return"]))
-                                   if np.any(np.isfinite(metrics["episode_return"])) else float("nan")))
-                last = {k: np.asarray(v).tolist() for k, v in metrics.items()}
-                last.update(env_steps=env_steps)
-            # Stop here if one more chunk like this one (without its pre-training) would pass stop_at.
-            clock = time.time()
-            stopped = (stop_at is not None and i + 1 < program.num_chunks
-                       and clock + (clock - chunk_start - pretrain_s) > stop_at)
-            if run.train.save_state and (stopped or (every and (i + 1) % every == 0)):
-                save_state(run_dir / STATE_FILE, carry, env_steps, round(now - start, 2))
-            bar.update(env_steps - bar.n)
-            ret = np.nanmean(metrics["episode_return"]) if np.any(np.isfinite(metrics["episode_return"])) else float("nan")
-            bar.set_description("train")
-            bar.set_postfix_str(f"sps={sps:,.0f} return={ret:.1f} eval={np.mean(metrics['eval_return']):.1f}")
-            if stopped:
-                log(f"stopping at env step {env_steps} of {total}: the next chunk would pass the time limit"
-                    + (f"; resume with: jaxrl-stack train --resume {run_dir}" if run.train.save_state else ""))
-                break
+        outcome = runner.run(carry, [*own, *callbacks], start_chunk=env_steps // runner.env_steps_per_chunk,
+                             wall_time=wall, stop_at=stop_at, log=log)
     except KeyboardInterrupt:
-        log(f"interrupted at env step {env_steps}; keeping {run_dir}")
-        _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar)
+        msg = f"interrupted at env step {runner.outcome.env_steps if runner.outcome else env_steps}; keeping {run_dir}"
+        if state_path.exists():
+            msg += f"; {_resume_hint(run_dir)} (from its last save)"
+        log(msg)
         raise
-    except BaseException:
-        _finish(run, run_dir, None, writers, summary, sweep, seeds, bar)
-        raise
-    _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar)
-    if stopped:
-        return dict(last, stopped=True)
+    last = outcome.last.final() if outcome.last else {}
+    if outcome.status == "stopped":
+        log(f"stopping at env step {outcome.env_steps} of {runner.total_steps}: {outcome.reason}; "
+            f"{_resume_hint(run_dir)}")
+        return dict(last, env_steps=outcome.env_steps, stopped=True, stop_reason=outcome.reason)
     with open(run_dir / "final.json", "w") as f:
         json.dump(dict(last, wall_time=time.perf_counter() - start), f, indent=2)
     return last
 
 
-def _finish(run, run_dir, carry, writers, summary, sweep, seeds, bar):
-    bar.close()
-    for w in writers:
-        w.close()
-    if summary:
-        summary.close()
-    if carry is not None and run.train.checkpoint:
-        try:
-            agent_state = carry.agent
-            if sweep:
-                for i in range(seeds):
-                    checkpoint.save(run_dir / f"seed_{run.seed + i}" / "checkpoint",
-                                    jax.tree.map(lambda x: x[i], agent_state))
-            else:
-                checkpoint.save(run_dir / "checkpoint", agent_state)
-        except Exception as e:  # a failed save must not hide the run's own outcome
-            print(f"warning: checkpoint not saved: {e}", file=sys.stderr)
-    for d in ([run_dir / f"seed_{run.seed + i}" for i in range(seeds)] if sweep else [run_dir]):
-        plot(d)
+def _check_same_run(cfg: dict, saved: dict, run_dir: Path):
+    """A resumed run must be the one its folder's config.json describes (options added since keep their defaults)."""
+    now = json.loads(json.dumps(cfg))
+    for group in ("env", "agent", "seed", "seeds", "env_options", "agent_config", "train"):
+        a, b = now.get(group), saved.get(group)
+        if isinstance(a, dict) and isinstance(b, dict):
+            diff = sorted(k for k in b if k in a and a[k] != b[k])
+        else:
+            diff = [] if a == b else [group]
+        if diff:
+            raise ConfigError(f"{run_dir / 'config.json'} describes another run ({group}: {', '.join(diff)} differ); "
+                              f"resume it with the configuration saved there")
