@@ -334,13 +334,13 @@ class Runner:
 class StateSaver(Callback):
     """Saves the full training state to state.npz: every `every_s` seconds of wall clock (at the first
     evaluation after; 0: never), after every `every_evaluations`-th evaluation (0: never), and when the
-    run stops (a signal, the time limit or a callback). At the end of a finished run the state is saved
-    too when `keep` (train.save_state), and otherwise removed: the run is done and a pixel replay is large."""
+    run stops early (a signal, the time limit or a callback). A finished run keeps its state.npz when
+    `keep` (train.save_state) and otherwise removes it: the run is done, and a pixel replay is large."""
 
-    def __init__(self, path: Path, config_hash: str, every_s: float, every_evaluations: int, keep: bool, log=print):
+    def __init__(self, path: Path, config_hash: str, every_s: float, every_evaluations: int, keep: bool):
         self.path, self.hash, self.every_s, self.every_evaluations, self.keep = (
             Path(path), config_hash, every_s, every_evaluations, keep)
-        self.log, self.saved_at, self.last = log, None, time.monotonic()
+        self.saved_at, self.last = None, time.monotonic()
 
     def save(self, carry, env_steps, wall_time):
         checkpoint.save_state(self.path, carry, env_steps, round(wall_time, 2), self.hash)
@@ -357,13 +357,9 @@ class StateSaver(Callback):
 
     def on_end(self, runner, outcome):
         if outcome.status == "stopped" and outcome.carry is not None and self.saved_at != outcome.env_steps:
-            wall = outcome.last.wall_time if outcome.last else 0.0
-            self.save(outcome.carry, outcome.env_steps, wall)
-        if outcome.status == "finished":
-            if self.keep and self.saved_at != outcome.env_steps and outcome.last is not None:
-                self.save(outcome.carry, outcome.env_steps, outcome.last.wall_time)
-            elif not self.keep:
-                self.path.unlink(missing_ok=True)
+            self.save(outcome.carry, outcome.env_steps, outcome.last.wall_time if outcome.last else 0.0)
+        if outcome.status == "finished" and not self.keep:
+            self.path.unlink(missing_ok=True)
 
 
 class Checkpointer(Callback):
@@ -473,7 +469,7 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
     else:
         carry = runner.init()
     saver = StateSaver(state_path, config_hash, 60 * save_every_minutes, run.train.save_state_every
-                       if run.train.save_state else 0, keep=run.train.save_state, log=log)
+                       if run.train.save_state else 0, keep=run.train.save_state)
     own = [*folder_loggers, saver]
     if run.train.checkpoint:
         own.append(Checkpointer(run_dir, log))

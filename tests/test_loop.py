@@ -117,25 +117,22 @@ def test_nan_stops_with_message_and_keeps_files(tmp_path):
     assert (tmp_path / "config.json").exists() and (tmp_path / "metrics.csv").exists()
 
 
-def test_interrupt_keeps_rows_and_saves_checkpoint(tmp_path, monkeypatch):
+def test_interrupt_keeps_rows_and_saves_checkpoint(tmp_path):
+    """A KeyboardInterrupt raised in a callback (as a second Ctrl-C is) propagates after the rows
+    written so far and the orbax checkpoint of the state reached."""
     run = resolve("toy_point", "sac", seed=0, overrides={
         "train.total_steps": 300, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
         "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10})
-    calls = []
-    real = train._check_finite
 
-    def interrupt_second(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
+    def interrupt_second(ev):
+        if ev.chunk == 2:
             raise KeyboardInterrupt
-        return real(*a, **k)
 
-    monkeypatch.setattr(train, "_check_finite", interrupt_second)
     with pytest.raises(KeyboardInterrupt):
-        train.train(run, tmp_path, progress=False, log=lambda m: None)
+        train.train(run, tmp_path, [interrupt_second], progress=False, log=lambda m: None)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
-    assert len(rows) == 1 and (tmp_path / "config.json").exists()
-    assert (tmp_path / "checkpoint").exists()
+    assert len(rows) == 2 and (tmp_path / "config.json").exists()
+    assert (tmp_path / "checkpoint").exists() and not (tmp_path / "final.json").exists()
 
 
 def _metric_rows(path):
@@ -144,26 +141,25 @@ def _metric_rows(path):
 
 
 @pytest.mark.parametrize("seeds", [0, 2])
-def test_resume_after_interrupt_equals_an_unbroken_run(tmp_path, monkeypatch, seeds):
-    """A run stopped after its 2nd evaluation and resumed from state.npz writes the unbroken run's rows."""
+def test_resume_after_interrupt_equals_an_unbroken_run(tmp_path, seeds):
+    """A run stopped by SIGINT at its 2nd evaluation saves state.npz there; resumed, it writes the unbroken run's rows."""
+    import os
+    import signal
+
     run = resolve("toy_point", "sac", seed=3, overrides={
         "train.total_steps": 400, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
         "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10,
-        "train.checkpoint": False, "train.save_state": True})
+        "train.checkpoint": False, "train.save_state": True, "train.save_state_every": 0})
     train.train(run, tmp_path / "whole", progress=False, seeds=seeds, log=lambda m: None)
 
-    real, calls = train.save_state, []
+    def ctrl_c_at_second(ev):
+        if ev.chunk == 2:
+            os.kill(os.getpid(), signal.SIGINT)
 
-    def save_then_interrupt(*a, **k):
-        real(*a, **k)
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(train, "save_state", save_then_interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        train.train(run, tmp_path / "parts", progress=False, seeds=seeds, log=lambda m: None)
-    monkeypatch.setattr(train, "save_state", real)
+    logs = []
+    out = train.train(run, tmp_path / "parts", [ctrl_c_at_second], progress=False, seeds=seeds, log=logs.append)
+    assert out["stopped"] and out["stop_reason"] == "SIGINT" and out["env_steps"] == 200
+    assert f"resume with: jaxrl-stack train --resume {tmp_path / 'parts'}" in logs[-1]
     sub = [f"seed_{s}" for s in (3, 4)] if seeds else ["."]
     assert all(len(_metric_rows(tmp_path / "parts" / d / "metrics.csv")) == 2 for d in sub)
     logs = []
@@ -178,16 +174,18 @@ def test_time_limit_stops_saves_and_resumes(tmp_path, monkeypatch):
     """A run past its stop_at stops at the first evaluation, saves its state there even with
     save_state_every 0, writes no final.json, and resumed writes the unbroken run's rows;
     save_state_every 2 saves after every second evaluation."""
+    from jaxrl_stack import checkpoint
+
     overrides = {"train.total_steps": 400, "train.num_envs": 2, "train.warmup_steps": 40, "train.eval_every": 100,
                  "train.eval_episodes": 2, "agent.hidden": "16", "agent.batch_size": 16, "env.episode_length": 10,
                  "train.checkpoint": False, "train.save_state": True}
-    real, saved = train.save_state, []
+    real, saved = checkpoint.save_state, []
 
-    def record(path, carry, env_steps, wall):
+    def record(path, carry, env_steps, wall, config):
         saved.append(env_steps)
-        real(path, carry, env_steps, wall)
+        real(path, carry, env_steps, wall, config)
 
-    monkeypatch.setattr(train, "save_state", record)
+    monkeypatch.setattr(checkpoint, "save_state", record)
     run = resolve("toy_point", "sac", seed=1, overrides=dict(overrides, **{"train.save_state_every": 2}))
     train.train(run, tmp_path / "whole", progress=False, log=lambda m: None)
     assert saved == [200, 400]
@@ -206,6 +204,8 @@ def test_time_limit_stops_saves_and_resumes(tmp_path, monkeypatch):
 
 
 def test_resume_errors(tmp_path, capsys):
+    import shutil
+
     from jaxrl_stack import cli
 
     assert cli.main(["train", "--resume", str(tmp_path)]) == 2
@@ -218,6 +218,10 @@ def test_resume_errors(tmp_path, capsys):
     assert cli.main(["train", "--resume", str(tmp_path), "--agent.lr", "1"]) == 2
     assert "--resume takes every option from" in capsys.readouterr().err
     assert cli.main(["train", "--resume", str(tmp_path)]) == 2
+    assert "already finished (100 of 100 env steps)" in capsys.readouterr().err.strip().splitlines()[-1]
+    (tmp_path / "unsaved").mkdir()  # a run stopped before its first save: its config.json and no state
+    shutil.copy(tmp_path / "config.json", tmp_path / "unsaved" / "config.json")
+    assert cli.main(["train", "--resume", str(tmp_path / "unsaved")]) == 2
     assert "no state.npz in" in capsys.readouterr().err.strip().splitlines()[-1]
     # Through the command line: stopped by hand, resumed, and then nothing is left to resume.
     args = ["--env", "toy_point", "--total-steps", "200", "--num-envs", "2", "--train.warmup_steps", "40",
