@@ -23,8 +23,9 @@ import jax
 import jax.numpy as jnp
 
 import envs
-from jaxrl_stack import agents, loop
+from jaxrl_stack import agents
 from jaxrl_stack.config import parse_overrides, resolve
+from jaxrl_stack.train import Runner
 
 
 def env_rate(env, num_envs, steps, repeats=3):
@@ -49,26 +50,23 @@ def env_rate(env, num_envs, steps, repeats=3):
 
 
 def train_rate(run_cfg, steps, repeats=2):
-    env = envs.make(run_cfg.env, **run_cfg.env_options)
-    spec = envs.spec(env)
-    module = agents.get(run_cfg.agent)
+    spec = envs.spec(envs.make(run_cfg.env, **run_cfg.env_options))
     per_iter = run_cfg.train.num_envs * spec.action_repeat
     # Warm-up of exactly one chunk, so later chunks run updates on every step.
     cfg = dataclasses.replace(run_cfg.train, eval_every=steps * per_iter, warmup_steps=steps * per_iter,
                               total_steps=10 * steps * per_iter)
-    program = loop.build(env, module, run_cfg.agent_config, cfg, spec=spec)
-    carry = jax.jit(program.init)(jax.random.PRNGKey(0))
-    if program.pretrain is not None:
+    runner = Runner(dataclasses.replace(run_cfg, train=cfg))
+    carry = runner.init()
+    if runner.program.pretrain is not None:  # time the updates of training, not the pre-training
         carry = carry.replace(pretrained=jnp.asarray(True))
-    chunk = jax.jit(program.chunk, donate_argnums=0)
     t = time.perf_counter()
-    carry, _ = chunk(carry)
+    carry, _ = runner.chunk(carry)
     jax.block_until_ready(carry)
     compile_and_warm = time.perf_counter() - t
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
-        carry, m = chunk(carry)
+        carry, m = runner.chunk(carry)
         jax.block_until_ready(carry)
         best = min(best, time.perf_counter() - t)
     mem = None
@@ -77,8 +75,8 @@ def train_rate(run_cfg, steps, repeats=2):
         mem = stats.get("peak_bytes_in_use")
     except Exception:
         pass
-    return dict(train_sps=program.steps_per_chunk * per_iter / best, first_chunk_s=compile_and_warm,
-                updates_per_s=program.steps_per_chunk * cfg.updates_per_step / best,
+    return dict(train_sps=runner.program.steps_per_chunk * per_iter / best, first_chunk_s=compile_and_warm,
+                updates_per_s=runner.program.steps_per_chunk * cfg.updates_per_step / best,
                 peak_bytes=mem, updates=float(m["updates"]))
 
 

@@ -31,7 +31,8 @@ import numpy as np
 
 from jaxrl_stack import replay as rb
 from jaxrl_stack.config import parse_overrides, resolve
-from jaxrl_stack.train import build, compile_side_by_side
+from jaxrl_stack.loggers import Callback
+from jaxrl_stack.train import Runner
 
 
 # Published SLAC (decoder variance 0.1, action repeat 4), mean eval return of 10 seeds at these environment
@@ -45,6 +46,42 @@ def _floats(metrics) -> dict:
 
 def _emit(row):
     print(json.dumps(row), flush=True)
+
+
+class Curve(Callback):
+    """Prints the pre-training and each evaluation as JSON lines, and stops the run before the chunk
+    that, estimated from the last ones, would pass the budget."""
+
+    def __init__(self, base, start, budget_s, runner):
+        self.base, self.start, self.budget_s = base, start, budget_s
+        self.updates_per_chunk = runner.program.steps_per_chunk * runner.config.train.updates_per_step
+        self.pretrain_steps = runner.config.agent_config.pretrain_steps
+        self.curve, self.chunk_times, self.update_s, self.stop = [], [], 0.0, "total_steps reached"
+
+    def on_pretrain(self, runner, env_steps, metrics):
+        self.pending_pretrain = (env_steps, metrics)
+
+    def on_evaluation(self, runner, ev):
+        if ev.pretrain_s:
+            # A full update costs about 2.5 model updates (133 vs 56 GFLOP at the paper's sizes).
+            self.update_s = 2.5 * ev.pretrain_s / max(self.pretrain_steps, 1)
+            _emit(dict(self.base, phase="pretrain", env_steps=ev.env_steps, pretrain_s=round(ev.pretrain_s, 1),
+                       model_steps_per_s=round(self.pretrain_steps / ev.pretrain_s, 1),
+                       **_floats(self.pending_pretrain[1])))
+        m = _floats(ev.metrics)
+        row = dict(self.base, phase="train", env_steps=ev.env_steps, wall_s=round(time.perf_counter() - self.start, 1),
+                   chunk_s=round(ev.chunk_s, 2), eval_s=round(ev.eval_s, 2),
+                   env_sps=round(runner.env_steps_per_chunk / ev.chunk_s, 1), **m)
+        _emit(row)
+        self.curve.append(row)
+        updating = m.get("updates", 0) > 0
+        self.chunk_times = self.chunk_times + [ev.chunk_s + ev.eval_s] if updating else [ev.chunk_s + ev.eval_s]
+        # The next chunk costs like the last ones that ran updates; after warm-up, estimate its updates.
+        elapsed = time.perf_counter() - self.start
+        estimate = max(self.chunk_times[-2:]) + (0.0 if updating else self.updates_per_chunk * self.update_s)
+        if elapsed + 1.2 * estimate > self.budget_s:
+            self.stop = f"budget: {elapsed:.0f}s used of {self.budget_s:.0f}s, next chunk estimated {estimate:.0f}s"
+            return True
 
 
 def main():
@@ -65,78 +102,35 @@ def main():
     if args.total_steps is not None:
         overrides["train.total_steps"] = args.total_steps
     run = resolve(args.env, "slac", args.seed, overrides, profile=args.preset)
-    env, module, spec, program = build(run)
+    runner = Runner(run)
     device = jax.devices()[0].device_kind
     base = dict(env=args.env, device=device, seed=args.seed)
 
     t = time.perf_counter()
-    carry = jax.block_until_ready(jax.jit(program.init)(jax.random.PRNGKey(args.seed)))
-    programs = dict(chunk=(jax.jit(program.chunk, donate_argnums=0), (carry,)),
-                    evaluate=(jax.jit(program.evaluate), (carry.agent, jax.random.PRNGKey(0))))
-    if program.pretrain:
-        programs["pretrain"] = (jax.jit(program.pretrain, donate_argnums=0), (carry,))
-    compiled = compile_side_by_side(programs)
-    chunk, evaluate, pretrain = compiled["chunk"], compiled["evaluate"], compiled.get("pretrain")
+    carry = jax.block_until_ready(runner.init())
+    runner.compile(carry)
     _emit(dict(base, phase="setup", compile_s=round(time.perf_counter() - t, 1),
                replay_bytes=rb.nbytes(carry.replay), replay_rows=rb.capacity(carry.replay) * run.train.num_envs,
                num_envs=run.train.num_envs, updates_per_step=run.train.updates_per_step,
-               action_repeat=spec.action_repeat, pretrain_steps=run.agent_config.pretrain_steps,
-               warmup_steps=run.train.warmup_steps, env_steps_per_chunk=program.steps_per_chunk *
-               program.env_steps_per_iteration, agent_config=dataclasses.asdict(run.agent_config)))
+               action_repeat=runner.spec.action_repeat, pretrain_steps=run.agent_config.pretrain_steps,
+               warmup_steps=run.train.warmup_steps, env_steps_per_chunk=runner.env_steps_per_chunk,
+               agent_config=dataclasses.asdict(run.agent_config)))
 
-    warmup_iterations = -(-run.train.warmup_steps // program.env_steps_per_iteration)
-    eval_key = jax.random.PRNGKey(args.seed + 10_000)
-    curve, chunk_times, stop = [], [], "total_steps reached"
-    env_steps, update_s, updating = 0, 0.0, False  # update_s: seconds per update, estimated from pre-training
-    updates_per_chunk = program.steps_per_chunk * run.train.updates_per_step
-    for i in range(program.num_chunks):
-        elapsed = time.perf_counter() - start
-        if chunk_times:
-            # The next chunk costs like the last ones that ran updates; after warm-up, estimate its updates.
-            estimate = max(chunk_times[-2:]) + (0.0 if updating else updates_per_chunk * update_s)
-            if elapsed + 1.2 * estimate > args.budget_s:
-                stop = f"budget: {elapsed:.0f}s used of {args.budget_s:.0f}s, next chunk estimated {estimate:.0f}s"
-                break
-        t = time.perf_counter()
-        carry, metrics = chunk(carry)
-        jax.block_until_ready(carry)
-        chunk_s = time.perf_counter() - t
-        iteration = program.steps_per_chunk * (i + 1)
-        env_steps = iteration * program.env_steps_per_iteration
-        if pretrain is not None and iteration >= warmup_iterations and not bool(carry.pretrained):
-            t = time.perf_counter()
-            carry, pre = pretrain(carry)
-            jax.block_until_ready(carry)
-            pre_s = time.perf_counter() - t
-            # A full update costs about 2.5 model updates (133 vs 56 GFLOP at the paper's sizes).
-            update_s = 2.5 * pre_s / max(run.agent_config.pretrain_steps, 1)
-            _emit(dict(base, phase="pretrain", env_steps=env_steps, pretrain_s=round(pre_s, 1),
-                       model_steps_per_s=round(run.agent_config.pretrain_steps / pre_s, 1), **_floats(pre)))
-        eval_key, k = jax.random.split(eval_key)
-        t = time.perf_counter()
-        ev = _floats(evaluate(carry.agent, k))
-        eval_s = time.perf_counter() - t
-        m = _floats(metrics)
-        row = dict(base, phase="train", env_steps=env_steps, wall_s=round(time.perf_counter() - start, 1),
-                   chunk_s=round(chunk_s, 2), eval_s=round(eval_s, 2),
-                   env_sps=round(program.steps_per_chunk * program.env_steps_per_iteration / chunk_s, 1), **ev, **m)
-        _emit(row)
-        curve.append(row)
-        updating = m.get("updates", 0) > 0
-        chunk_times = chunk_times + [chunk_s + eval_s] if updating else [chunk_s + eval_s]
-
+    curve = Curve(base, start, args.budget_s, runner)
+    outcome = runner.run(carry, [curve], log=lambda m: None)
+    rows, env_steps = curve.curve, outcome.env_steps
     at = {}  # milestone -> [env steps of the nearest evaluation, its return]
     for milestone in args.milestones:
-        if curve and curve[-1]["env_steps"] >= 0.98 * milestone:
-            near = min(curve, key=lambda r: abs(r["env_steps"] - milestone))
+        if rows and rows[-1]["env_steps"] >= 0.98 * milestone:
+            near = min(rows, key=lambda r: abs(r["env_steps"] - milestone))
             at[str(milestone)] = [near["env_steps"], near["eval_return"]]
-    training = [r for r in curve if r.get("updates", 0) > 0]
-    summary = dict(base, phase="summary", env_steps=env_steps, stop=stop,
+    training = [r for r in rows if r.get("updates", 0) > 0]
+    summary = dict(base, phase="summary", env_steps=env_steps, stop=curve.stop,
                    wall_s=round(time.perf_counter() - start, 1), eval_return_at=at,
                    published_at={str(k): v for k, v in REFERENCE.get(args.env, {}).items()},
-                   final_eval_return=curve[-1]["eval_return"] if curve else None,
+                   final_eval_return=rows[-1]["eval_return"] if rows else None,
                    train_env_sps=round(float(np.median([r["env_sps"] for r in training])), 1) if training else None,
-                   curve=[[r["env_steps"], r["eval_return"]] for r in curve])
+                   curve=[[r["env_steps"], r["eval_return"]] for r in rows])
     try:
         summary["peak_bytes"] = (jax.devices()[0].memory_stats() or {}).get("peak_bytes_in_use")
     except Exception:

@@ -119,14 +119,14 @@ def timed(fn, state, batch, key, steps, repeats):
 def parts(state, batch, key):
     """name -> fn(state, batch, key) -> (state, {"model_loss": scalar}) for each part of the model update."""
     cfg = state.config
-    model, _, _ = slac._nets(cfg, state.spec)
+    model, _, _ = slac.build_networks(cfg, state.spec)
     sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
-    images = slac._images(sub["obs"]["pixels"], state.spec)
+    images = slac.model_images(sub["obs"]["pixels"], state.spec)
     features = model.apply(state.model, images, method=slac.LatentModel.encode)
     first = slac.filter_starts(cfg, sub["first"])
-    z1, z2, _, _ = slac._posterior(model, state.model, features, sub["action"], key, first)
+    z1, z2, _, _ = slac.posterior(model, state.model, features, sub["action"], key, first)
     z = jnp.concatenate([z1, z2], -1)
-    tx = slac._adam(cfg, cfg.model_lr)
+    tx = slac.optimizer(cfg, cfg.model_lr)
 
     def with_grad(loss):  # a gradient step on the model's parameters (plain SGD, so Adam stays out)
         def fn(state, batch, key):
@@ -151,7 +151,7 @@ def parts(state, batch, key):
         "sgd": sgd,
         "encode": with_grad(lambda p, k: jnp.mean(model.apply(p, images, method=slac.LatentModel.encode))),
         "decode": with_grad(lambda p, k: jnp.mean(model.apply(p, z, method=slac.LatentModel.decode))),
-        "filter": with_grad(lambda p, k: sum(jnp.mean(x) for x in slac._posterior(model, p, features, sub["action"], k, first))),
+        "filter": with_grad(lambda p, k: sum(jnp.mean(x) for x in slac.posterior(model, p, features, sub["action"], k, first))),
         "adam": adam,
         "pretrain_update": slac.pretrain_update,
     }

@@ -427,14 +427,17 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
     if save_every_minutes < 0:
         raise ConfigError(f"save every {save_every_minutes:g} minutes must be >= 0 (0: not by the clock)")
     folder_loggers = loggers.make(log_to, run_dir)  # a missing package is a one-line error, first
+    if resume and overwrite:
+        raise ConfigError("--resume continues a run and --overwrite replaces it; give one of them")
+    if not resume and not overwrite and holds_run(run_dir):
+        raise ConfigError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, replace it "
+                          f"with --overwrite, or give another --run-dir")
     runner = Runner(run, seeds)
     state_path = run_dir / checkpoint.STATE_FILE
     cfg = dict(run.to_json(), seeds=seeds or None, action_repeat=runner.spec.action_repeat,
                episode_length=runner.spec.episode_length, steps_per_chunk=runner.program.steps_per_chunk,
                num_chunks=runner.num_chunks)
     env_steps, wall = 0, 0.0
-    if resume and overwrite:
-        raise ConfigError("--resume continues a run and --overwrite replaces it; give one of them")
     if resume:
         if not (run_dir / "config.json").exists():
             raise ConfigError(f"no config.json in {run_dir}; --resume takes the folder of a training run")
@@ -452,10 +455,7 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
         env_steps, wall = checkpoint.state_info(state_path, checkpoint.config_hash(cfg))
         if env_steps >= runner.total_steps:
             raise ConfigError(f"the run in {run_dir} already finished ({env_steps} of {runner.total_steps} env steps)")
-    elif holds_run(run_dir):
-        if not overwrite:
-            raise ConfigError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, replace it "
-                              f"with --overwrite, or give another --run-dir")
+    elif holds_run(run_dir):  # with overwrite, and once the new run's configuration has passed its checks
         clear_run(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_hash = checkpoint.config_hash(cfg)

@@ -64,7 +64,7 @@ def test_paper_sized_network_shapes():
                    action_repeat=4)
     cfg = slac.Config()
     state = jax.eval_shape(lambda k: slac.init(k, spec, cfg), jax.random.PRNGKey(0))
-    model, actor, critic = slac._nets(cfg, spec)
+    model, actor, critic = slac.build_networks(cfg, spec)
     images = jax.ShapeDtypeStruct((9, 2, 64, 64, 3), jnp.float32)
     feats = jax.eval_shape(lambda p, x: model.apply(p, x, method=slac.LatentModel.encode), state.model, images)
     assert (feats.shape, feats.dtype) == ((9, 2, 256), jnp.float32)
@@ -119,13 +119,13 @@ def test_decoder_output_passes_a_leaky_relu():
 
 
 def test_network_output_shapes_and_dtypes(state, batch):
-    model, actor, critic = slac._nets(CFG, SPEC)
+    model, actor, critic = slac.build_networks(CFG, SPEC)
     length, b = slac.sequence_length(CFG), slac.batch_size(CFG)
-    images = slac._images(batch["obs"]["pixels"], SPEC)
+    images = slac.model_images(batch["obs"]["pixels"], SPEC)
     assert images.dtype == jnp.float32 and float(images.max()) <= 1.0 and float(images.min()) >= 0.0
     feats = model.apply(state.model, images, method=slac.LatentModel.encode)
     assert (feats.shape, feats.dtype) == ((length, b, CFG.feature_size), jnp.float32)
-    z1, z2, m1, s1 = slac._posterior(model, state.model, feats, batch["action"], jax.random.PRNGKey(2))
+    z1, z2, m1, s1 = slac.posterior(model, state.model, feats, batch["action"], jax.random.PRNGKey(2))
     assert z1.shape == m1.shape == s1.shape == (length, b, CFG.latent1_size)
     assert z2.shape == (length, b, CFG.latent2_size)
     assert all(x.dtype == jnp.float32 for x in (z1, z2, m1, s1)) and bool(jnp.all(s1 > 0))
@@ -250,8 +250,8 @@ def test_replay_sequences_never_cross_an_episode_start():
 def test_bfloat16_convs_keep_float32_parameters_and_outputs(state, batch):
     """conv_dtype=bfloat16: the convolutions run in bf16, parameters, gradients, features and means stay f32."""
     cfg = dataclasses.replace(CFG, conv_dtype="bfloat16")
-    model, _, _ = slac._nets(cfg, SPEC)
-    images = slac._images(batch["obs"]["pixels"], SPEC)
+    model, _, _ = slac.build_networks(cfg, SPEC)
+    images = slac.model_images(batch["obs"]["pixels"], SPEC)
     jaxpr = str(jax.make_jaxpr(lambda p, x: model.apply(p, x, method=slac.LatentModel.encode))(state.model, images))
     convs = [line for line in jaxpr.splitlines() if "conv_general_dilated" in line]
     assert convs and all("bf16" in line for line in convs)
@@ -353,13 +353,13 @@ def test_cross_episode_windows_are_the_ones_acting_sees(state, batch):
     starts = [0, 1, 2, 3, 1, 2][:batch["first"].shape[1]]
     seq = _with_starts(batch, starts)
     tr = slac._ac_inputs(state, seq, jax.random.PRNGKey(5))
-    model, _, _ = slac._nets(CFG, SPEC)
+    model, _, _ = slac.build_networks(CFG, SPEC)
     carry = slac.init_carry(state, len(starts))
     windows = []
     for t in range(h + 1):
         first = jnp.ones(len(starts)) if t == 0 else seq["first"][t]
         frames, actions = slac._slide(carry, {"pixels": seq["obs"]["pixels"][t]}, first)
-        feats = model.apply(state.model, slac._images(frames, SPEC), method=slac.LatentModel.encode)
+        feats = model.apply(state.model, slac.model_images(frames, SPEC), method=slac.LatentModel.encode)
         windows.append(slac._actor_input(feats, actions))
         carry = slac.observe(state, carry, {"pixels": seq["obs"]["pixels"][t]}, first, seq["action"][t])
     np.testing.assert_allclose(tr["x"], windows[h - 1], atol=1e-5)
@@ -372,19 +372,19 @@ def test_filter_restarts_at_an_episode_start(state, batch):
     """Latents from an episode's first step on do not depend on the frames and actions before it, and
     the reward of the step into it is not fitted."""
     state = state.replace(config=dataclasses.replace(CFG, cross_episodes=True))
-    model, _, _ = slac._nets(CFG, SPEC)
+    model, _, _ = slac.build_networks(CFG, SPEC)
     seq = _with_starts(batch, [2] * batch["first"].shape[1])
-    feats = model.apply(state.model, slac._images(seq["obs"]["pixels"], SPEC), method=slac.LatentModel.encode)
+    feats = model.apply(state.model, slac.model_images(seq["obs"]["pixels"], SPEC), method=slac.LatentModel.encode)
     other_feats = feats.at[:2].set(feats[:2] + 3.0)
     other_actions = seq["action"].at[:2].set(-seq["action"][:2])
     key = jax.random.PRNGKey(6)
-    z = slac._posterior(model, state.model, feats, seq["action"], key, seq["first"])
-    z_other = slac._posterior(model, state.model, other_feats, other_actions, key, seq["first"])
+    z = slac.posterior(model, state.model, feats, seq["action"], key, seq["first"])
+    z_other = slac.posterior(model, state.model, other_feats, other_actions, key, seq["first"])
     for a, b in zip(z, z_other):
         np.testing.assert_allclose(a[2:], b[2:], atol=1e-6)
         assert not np.allclose(a[:2], b[:2])
     # Without the start, the same change reaches every later step.
-    z_plain = slac._posterior(model, state.model, other_feats, other_actions, key)
+    z_plain = slac.posterior(model, state.model, other_feats, other_actions, key)
     assert not np.allclose(z[0][2:], z_plain[0][2:])
     loss = slac.model_loss(state.model, state, seq, key)[0]
     odd_reward = dict(seq, reward=seq["reward"].at[2].set(1e6))

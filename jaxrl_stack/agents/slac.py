@@ -230,7 +230,8 @@ class Actor(nn.Module):
         return mean, jnp.clip(log_std, self.log_std_min, self.log_std_max)
 
 
-def _nets(config: Config, spec):
+def build_networks(config: Config, spec):
+    """The (latent model, actor, critic) Flax modules of a config and env spec."""
     model = LatentModel(config, _image_shape(spec))
     actor = Actor(tuple(config.hidden), spec.action_size, config.log_std_min, config.log_std_max)
     critic = Critic(tuple(config.hidden))
@@ -245,7 +246,7 @@ def _image_shape(spec) -> tuple:
     return shape
 
 
-def _images(pixels, spec):
+def model_images(pixels, spec):
     """uint8 pixels [..., *obs shape] -> float32 [..., H, W, C] in [0, 1]."""
     if len(spec.obs["pixels"].shape) == 4:
         pixels = jnp.moveaxis(pixels, -4, -2)
@@ -279,7 +280,8 @@ class ActorCarry:
     actions: jax.Array  # float32 [N, history_length - 1, A], the actions taken at frames[:, :-1]
 
 
-def _adam(config: Config, lr: float):
+def optimizer(config: Config, lr: float):
+    """Adam at `lr`, after clipping the global gradient norm when config.max_grad_norm > 0."""
     tx = optax.adam(lr)
     if config.max_grad_norm > 0:
         tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
@@ -293,7 +295,7 @@ def init(key, spec, config: Config) -> AgentState:
         raise ValueError(f"history_length={config.history_length} must be >= 1")
     if not 1 <= config.model_batch_size <= config.batch_size:
         raise ValueError(f"model_batch_size={config.model_batch_size} must be in [1, batch_size={config.batch_size}]")
-    model, actor, critic = _nets(config, spec)
+    model, actor, critic = build_networks(config, spec)
     k_model, k_actor, k_critic = jax.random.split(key, 3)
     a = jnp.zeros((1, spec.action_size))
     model_params = model.init(k_model, jnp.zeros((1,) + _image_shape(spec)), a)
@@ -303,10 +305,10 @@ def init(key, spec, config: Config) -> AgentState:
     log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
     return AgentState(
         model=model_params, actor=actor_params, critic=critic_params, target_critic=critic_params,
-        log_alpha=log_alpha, model_opt=_adam(config, config.model_lr).init(model_params),
-        actor_opt=_adam(config, config.actor_lr).init(actor_params),
-        critic_opt=_adam(config, config.critic_lr).init(critic_params),
-        alpha_opt=_adam(config, config.alpha_lr).init(log_alpha),
+        log_alpha=log_alpha, model_opt=optimizer(config, config.model_lr).init(model_params),
+        actor_opt=optimizer(config, config.actor_lr).init(actor_params),
+        critic_opt=optimizer(config, config.critic_lr).init(critic_params),
+        alpha_opt=optimizer(config, config.alpha_lr).init(log_alpha),
         step=jnp.zeros((), jnp.int32), model_step=jnp.zeros((), jnp.int32), config=config, spec=spec,
     )
 
@@ -368,9 +370,9 @@ def observe(state: AgentState, carry: ActorCarry, obs, first, action):
 
 def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     """Slides each env's window by the new frame; an env that just reset fills it with that frame, zero actions."""
-    model, actor, _ = _nets(state.config, state.spec)
+    model, actor, _ = build_networks(state.config, state.spec)
     frames, actions = _slide(carry, obs, first)
-    features = model.apply(state.model, _images(frames, state.spec), method=LatentModel.encode)
+    features = model.apply(state.model, model_images(frames, state.spec), method=LatentModel.encode)
     x = _actor_input(features, actions)
     if explore:
         action, _ = _sample_action(actor, state.actor, x, key)
@@ -383,7 +385,7 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
 # ----------------------------------------------------------------------------- model
 
 
-def _posterior(model, params, features, actions, key, first=None):
+def posterior(model, params, features, actions, key, first=None):
     """Filters latents along a sequence: features [L, B, F], actions [L, B, A] -> z1, z2, q(z1) mean, std [L, B, .].
 
     `first` [L, B] (optional): where it is 1 after step 0 an episode starts, and the filter restarts
@@ -431,11 +433,11 @@ def _kl(m_q, s_q, m_p, s_p):
 def model_loss(params, state: AgentState, batch, key):
     """Negative ELBO plus negative reward log-likelihood, summed over time, averaged over sequences."""
     cfg, spec = state.config, state.spec
-    model, _, _ = _nets(cfg, spec)
-    images = _images(batch["obs"]["pixels"], spec)  # [L, B, H, W, C]
+    model, _, _ = build_networks(cfg, spec)
+    images = model_images(batch["obs"]["pixels"], spec)  # [L, B, H, W, C]
     actions, mask, first = batch["action"], batch["mask"], batch["first"]  # [L, B, A], [L, B], [L, B]
     features = model.apply(params, images, method=LatentModel.encode)
-    z1, z2, m_q, s_q = _posterior(model, params, features, actions, key, filter_starts(cfg, first))
+    z1, z2, m_q, s_q = posterior(model, params, features, actions, key, filter_starts(cfg, first))
     # Prior of z1: N(0, I) at the first step and at an episode start, p(z1_t | z2_{t-1}, a_{t-1}) after.
     m_p, s_p = model.apply(params, z2[:-1], actions[:-1], method=LatentModel.prior1)
     restart = first[1:, :, None] > 0
@@ -467,7 +469,7 @@ def _model_step(state: AgentState, batch, key):
     cfg = state.config
     sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
     grads, metrics = jax.grad(model_loss, has_aux=True)(state.model, state, sub, key)
-    updates, model_opt = _adam(cfg, cfg.model_lr).update(grads, state.model_opt, state.model)
+    updates, model_opt = optimizer(cfg, cfg.model_lr).update(grads, state.model_opt, state.model)
     state = state.replace(model=optax.apply_updates(state.model, updates), model_opt=model_opt,
                           model_step=state.model_step + 1)
     return state, metrics
@@ -484,12 +486,12 @@ def pretrain_update(state: AgentState, batch, key):
 def _ac_inputs(state: AgentState, batch, key):
     """Posterior latents and actor inputs for the last transition of each sequence (no gradient into the model)."""
     cfg, spec = state.config, state.spec
-    model, _, _ = _nets(cfg, spec)
+    model, _, _ = build_networks(cfg, spec)
     h = cfg.history_length
-    images = _images(batch["obs"]["pixels"], spec)
+    images = model_images(batch["obs"]["pixels"], spec)
     features = model.apply(state.model, images, method=LatentModel.encode)  # [L, B, F]
     first = batch["first"]
-    z1, z2, _, _ = _posterior(model, state.model, features, batch["action"], key, filter_starts(cfg, first))
+    z1, z2, _, _ = posterior(model, state.model, features, batch["action"], key, filter_starts(cfg, first))
     z = jax.lax.stop_gradient(jnp.concatenate([z1, z2], -1))
     features = jax.lax.stop_gradient(jnp.moveaxis(features, 0, 1))  # [B, L, F]
     actions = jnp.moveaxis(batch["action"], 0, 1)  # [B, L, A]
@@ -525,7 +527,7 @@ def _wmean(x, w):
 
 def critic_loss(critic_params, state: AgentState, tr, key):
     cfg = state.config
-    _, actor, critic = _nets(cfg, state.spec)
+    _, actor, critic = build_networks(cfg, state.spec)
     next_action, next_log_prob = _sample_action(actor, state.actor, tr["next_x"], key)
     tq1, tq2 = critic.apply(state.target_critic, tr["next_z"], next_action)
     target_v = jnp.minimum(tq1, tq2) - jnp.exp(state.log_alpha) * next_log_prob
@@ -536,7 +538,7 @@ def critic_loss(critic_params, state: AgentState, tr, key):
 
 
 def actor_loss(actor_params, state: AgentState, tr, key):
-    _, actor, critic = _nets(state.config, state.spec)
+    _, actor, critic = build_networks(state.config, state.spec)
     action, log_prob = _sample_action(actor, actor_params, tr["x"], key)
     q1, q2 = critic.apply(state.critic, tr["z"], action)
     loss = _wmean(jnp.exp(state.log_alpha) * log_prob - jnp.minimum(q1, q2), tr["weight"])
@@ -557,11 +559,11 @@ def _actor_critic_step(state: AgentState, batch, key):
     c_grads, metrics = jax.grad(critic_loss, has_aux=True)(state.critic, state, tr, k_critic)
     a_grads, a_metrics = jax.grad(actor_loss, has_aux=True)(state.actor, state, tr, k_actor)
     alpha_grad = jax.grad(alpha_loss)(state.log_alpha, state, a_metrics["entropy"])
-    updates, critic_opt = _adam(cfg, cfg.critic_lr).update(c_grads, state.critic_opt, state.critic)
+    updates, critic_opt = optimizer(cfg, cfg.critic_lr).update(c_grads, state.critic_opt, state.critic)
     critic = optax.apply_updates(state.critic, updates)
-    updates, actor_opt = _adam(cfg, cfg.actor_lr).update(a_grads, state.actor_opt, state.actor)
+    updates, actor_opt = optimizer(cfg, cfg.actor_lr).update(a_grads, state.actor_opt, state.actor)
     actor = optax.apply_updates(state.actor, updates)
-    updates, alpha_opt = _adam(cfg, cfg.alpha_lr).update(alpha_grad, state.alpha_opt, state.log_alpha)
+    updates, alpha_opt = optimizer(cfg, cfg.alpha_lr).update(alpha_grad, state.alpha_opt, state.log_alpha)
     log_alpha = optax.apply_updates(state.log_alpha, updates)
     state = state.replace(
         critic=critic, critic_opt=critic_opt, target_critic=optax.incremental_update(critic, state.target_critic, cfg.tau),
