@@ -12,6 +12,7 @@ import dataclasses
 import importlib.util
 import math
 import os
+import secrets
 import sys
 from pathlib import Path
 from typing import Any
@@ -280,7 +281,7 @@ class WandbLogger(Callback):
         import wandb
 
         id_file = self.run_dir / self.ID_FILE
-        run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()
+        run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(4)
         id_file.write_text(run_id + "\n")
         self.wandb = wandb.init(project=os.environ.get("WANDB_PROJECT", "jaxrl-stack"), name=self.run_dir.name,
                                 id=run_id, resume="allow", dir=str(self.run_dir),

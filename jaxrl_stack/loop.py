@@ -37,13 +37,15 @@ class TrainConfig:
     """Also evaluate the sampling (exploring) policy, as eval_return_sampled: the published SLAC
     curves are of that policy. Doubles the evaluation time."""
     checkpoint: bool = True
-    """Save the agent state with orbax at the end of the run (and on interruption)."""
+    """Save the agent state with orbax when the run ends, stops or is interrupted."""
     save_state: bool = False
-    """After every evaluation, also save the whole training state (agent, replay, envs, keys) to
-    state.npz, so that `jaxrl-stack train --resume DIR` continues the run from there."""
+    """Also save the whole training state (agent, replay, envs, keys) to state.npz after every
+    save_state_every-th evaluation, and keep it when the run finishes. Without it the state is still
+    saved every `--save-every` minutes and when the run stops (SIGINT, SIGTERM, `--time-limit`), so
+    that `jaxrl-stack train --resume DIR` continues the run, and deleted when the run finishes."""
     save_state_every: int = 1
-    """With save_state: save after every this many evaluations, and always when the run stops at
-    its time limit (`--time-limit`); 0 saves only then (a pixel replay takes seconds to write)."""
+    """With save_state: save after every this many evaluations; 0 saves only by the clock and when
+    the run stops (a pixel replay takes seconds to write)."""
     demo_envs: int = 0
     """Training envs that act with the env's scripted oracle for the whole run (stack only), so that
     demo_envs / num_envs of the replay's rows are demonstrations; evaluation uses the agent alone."""

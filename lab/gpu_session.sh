@@ -113,7 +113,7 @@ seeds_resumable() {  # seeds_resumable NAME RUN_DIR SEEDS [sweep options]: seeds
                      # 500k env steps in the background, saved at the call's time limit and resumed from RUN_DIR
   local name=$1 d=$2 n=$3 cmd; shift 3
   if [ -e "$d/state.npz" ]; then cmd=(train --resume "$d")
-  else cmd=(sweep --seeds "$n" --seed 0 --preset gpu --total-steps 500000 --run-dir "$d" --train.save_state true
+  else cmd=(sweep --seeds "$n" --seed 0 --preset gpu --total-steps 500000 --run-dir "$d" --overwrite --train.save_state true
             --train.checkpoint false "$@"); fi
   ( timeout $((budget - 10)) python3 -m jaxrl_stack.cli "${cmd[@]}" --time-limit $((budget - 40)) --no-progress \
       > "$out/$name.log" 2>&1 ) &

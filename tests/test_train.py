@@ -53,24 +53,31 @@ def _wait_for(predicate, proc, timeout=240):
 
 @pytest.fixture(scope="module")
 def stopped(tmp_path_factory):
-    """A toy run stopped by its time limit at its first evaluation (state.npz saved there), logged to
+    """A toy run stopped by a callback at its first evaluation (state.npz saved there), logged to
     TensorBoard and to a recording stand-in for the wandb package."""
     d = tmp_path_factory.mktemp("stopped") / "run"
     calls = []
     fake = types.ModuleType("wandb")
     fake.__spec__ = importlib.machinery.ModuleSpec("wandb", None)
-    fake.util = types.SimpleNamespace(generate_id=lambda: "abc123")
     fake.init = lambda **kw: calls.append(("init", kw)) or fake
     fake.log = lambda data, step: calls.append(("log", data, step))
     fake.finish = lambda exit_code: calls.append(("finish", exit_code))
+    seen = []
+
+    def stop_at_first(ev):
+        seen.append(ev)
+        return True
+
     sys.modules["wandb"] = fake
     try:
         run = resolve("toy_point", "sac", seed=0, overrides=dict(TOY, **{"train.total_steps": 300}))
-        out = train.train(run, d, progress=False, log=lambda m: None, stop_at=time.time(),
-                          log_to=("tensorboard", "wandb"))
+        out = train.train(run, d, [stop_at_first], progress=False, log=lambda m: None, log_to=("tensorboard", "wandb"))
     finally:
         del sys.modules["wandb"]
-    assert out["stopped"] and out["env_steps"] == 100
+    assert out["stopped"] and out["env_steps"] == 100 and out["stop_reason"] == "a callback asked to stop"
+    ev, = seen
+    assert (ev.chunk, ev.env_steps, ev.seeds) == (1, 100, None) and ev.chunk_s > 0 and ev.eval_s > 0
+    assert ev.rows()[0]["eval_return"] == out["eval_return"]
     return d, calls
 
 
@@ -194,8 +201,8 @@ def test_tensorboard_events_hold_every_metrics_column(stopped):
 def test_wandb_logs_every_column_and_is_a_one_line_error_without_the_package(stopped, capsys, monkeypatch):
     d, calls = stopped
     (kind, init), *logs, finish = calls
-    assert kind == "init" and init["id"] == "abc123" and init["config"]["env"] == "toy_point"
-    assert (d / "wandb_id").read_text().strip() == "abc123"
+    assert kind == "init" and init["config"]["env"] == "toy_point" and init["resume"] == "allow"
+    assert (d / "wandb_id").read_text().strip() == init["id"] and len(init["id"]) == 8
     (_, data, step), = logs
     row, = csv.DictReader(open(d / "metrics.csv"))
     assert step == 100 and {k for k, v in row.items() if v and k != "env_steps"} <= set(data)
@@ -210,17 +217,3 @@ def test_wandb_logs_every_column_and_is_a_one_line_error_without_the_package(sto
     assert len(err) == 1 and "pip install wandb" in err[0]
     assert cli.main(["train", "--log", "tensorbord", *TOY_ARGS]) == 2
     assert "unknown logger 'tensorbord' for --log; valid loggers: csv, tensorboard, wandb" in capsys.readouterr().err
-
-
-def test_runner_callbacks_see_every_row_and_can_stop_it():
-    """The Runner alone (no run folder): a function callback gets each Evaluation; returning True stops the run."""
-    runner = train.Runner(resolve("toy_point", "sac", seed=0, overrides=TOY), seeds=2)
-    seen = []
-
-    def stop_at_second(ev):
-        seen.append((ev.chunk, ev.env_steps, np.shape(ev.metrics["eval_return"]), len(ev.rows())))
-        return ev.chunk == 2
-
-    outcome = runner.run(runner.init(), [stop_at_second], log=lambda m: None)
-    assert seen == [(1, 100, (2,), 2), (2, 200, (2,), 2)]
-    assert outcome.status == "stopped" and outcome.env_steps == 200 and outcome.reason == "a callback asked to stop"
