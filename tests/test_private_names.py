@@ -1,13 +1,13 @@
 """No module uses another of the project's modules' `_private` names: what a client needs is public.
 
-The library (jaxrl_stack, envs) and the experiments are checked; the tests are left out, since a
-unit test may pin a module's internals.
+Every .py file of the repository is checked (the library, experiments/, lab/) except the tests,
+since a unit test may pin its module's internals.
 """
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-CHECKED = ("jaxrl_stack", "envs", "experiments")
+SKIPPED = {"tests", "build", "runs", "__pycache__"}
 
 
 def _private(name: str) -> bool:
@@ -42,7 +42,8 @@ def uses_of_private_names(source: str, where: str) -> list[str]:
 
 
 def test_no_module_uses_another_modules_private_names():
-    files = [p for folder in CHECKED for p in sorted((ROOT / folder).rglob("*.py"))]
+    files = [p for p in sorted(ROOT.rglob("*.py"))
+             if not any(part.startswith(".") or part in SKIPPED for part in p.relative_to(ROOT).parts)]
     assert len(files) > 20
     found = [use for p in files for use in uses_of_private_names(p.read_text(), str(p.relative_to(ROOT)))]
     assert not found, "private names used from outside their module:\n" + "\n".join(found)
