@@ -34,7 +34,8 @@ class Evaluation:
     chunk_s: float  # seconds of the chunk, of the pre-training after it (0 if none) and of the evaluation
     pretrain_s: float
     eval_s: float
-    carry: Any  # the training state after this chunk (device arrays)
+    carry: Any  # the training state after this chunk (device arrays), valid during on_evaluation only:
+    #             the next chunk takes over (donates) its buffers
 
     def rows(self) -> list[dict]:
         """One metrics.csv row per seed (one for a single run): the metrics, env_steps, wall_time, sps."""
