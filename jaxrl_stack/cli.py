@@ -26,7 +26,7 @@ import textwrap
 import time
 from pathlib import Path
 
-from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, field_docs, load_run_config,
+from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, env_spec, field_docs, load_run_config,
                                 parse_overrides, read_run_json, resolve)
 
 COMPILE_CACHE_ENV = "JAXRL_COMPILE_CACHE"
@@ -203,16 +203,19 @@ def _eval(args, rest):
 
     import jax
 
+    from jaxrl_stack import agents, checkpoint
     from jaxrl_stack.train import Runner
 
-    # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
-    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)))
-    try:
-        state = runner.restore_agent(ckpt)
+    module = agents.get(run.agent)
+    spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
+    try:  # before the program is built: a checkpoint that cannot be used stops here
+        state = checkpoint.restore(ckpt, module.init(jax.random.PRNGKey(0), spec, run.agent_config))
     except Exception as e:  # orbax's own errors are long; what matters is that this folder's checkpoint is unusable
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ConfigError(f"the checkpoint in {run_dir} cannot be restored for its config.json: damaged, or "
                           f"written by another run ({first[:200]})") from None
+    # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
+    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)))
     out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(run.seed + 20_000)))
     result = dict(episodes=args.episodes, return_mean=float(out["eval_return"]),
                   return_std=float(out["eval_return_std"]))
