@@ -168,32 +168,26 @@ def log_row(framework: str, num_envs: int, row: dict):
 def run_ours(run) -> dict:
     """Trains `run` (a resolved RunConfig) and returns its evaluation rows and timing.
 
-    The one place that drives our trainer, through train.py's public pieces: the Program from
-    `train.build`, compiled with `train.compile_side_by_side`, then chunks and evaluations timed
-    apart, as Brax times its epochs apart from its evaluations.
+    The one place that drives our trainer, through the public `train.Runner`: built and compiled,
+    then run with a callback that reads each row's chunk time apart from its evaluation, as Brax
+    times its epochs apart from its evaluations.
     """
     from jaxrl_stack import train
 
     start = time.perf_counter()
-    _, _, _, program = train.build(run)
-    init, chunk, evaluate = jax.jit(program.init), jax.jit(program.chunk, donate_argnums=0), jax.jit(program.evaluate)
-    carry = init(jax.random.PRNGKey(run.seed))
-    eval_key = jax.random.PRNGKey(run.seed + 10_000)
-    compiled = train.compile_side_by_side(dict(chunk=(chunk, (carry,)), evaluate=(evaluate, (carry.agent, eval_key))))
-    chunk, evaluate = compiled["chunk"], compiled["evaluate"]
+    runner = train.Runner(run)
+    carry = runner.init()
+    runner.compile(carry)
     compile_s = time.perf_counter() - start
     rows, chunk_sps = [], []
-    chunk_steps = program.steps_per_chunk * program.env_steps_per_iteration
-    for i in range(program.num_chunks):
-        t = time.perf_counter()
-        carry, metrics = chunk(carry)
-        jax.block_until_ready(metrics)
-        chunk_sps.append(chunk_steps / (time.perf_counter() - t))
-        eval_key, k = jax.random.split(eval_key)
-        ev = jax.device_get(evaluate(carry.agent, k))
-        rows.append(dict(env_steps=(i + 1) * chunk_steps, wall_s=time.perf_counter() - start,
-                         eval_return=float(ev["eval_return"])))
+
+    def record(ev):
+        chunk_sps.append(runner.env_steps_per_chunk / ev.chunk_s)
+        rows.append(dict(env_steps=ev.env_steps, wall_s=time.perf_counter() - start,
+                         eval_return=float(ev.metrics["eval_return"])))
         log_row("ours", run.train.num_envs, rows[-1])
+
+    runner.run(carry, [record], log=lambda m: print(m, file=sys.stderr, flush=True))
     return dict(rows=rows, interval_sps=chunk_sps, compile_s=compile_s)
 
 
