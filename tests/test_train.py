@@ -97,6 +97,7 @@ def test_kill_9_mid_run_then_resume_writes_the_unbroken_rows(tmp_path):
         "train.train(run, sys.argv[1], [block_at_third], progress=False, log=lambda m: None)\n")
     parts = tmp_path / "parts"
     proc = _python("-c", script, str(parts), json.dumps(overrides))
+    train.train(run, tmp_path / "whole", progress=False, log=lambda m: None)  # while the other process starts
     _wait_for(lambda: (parts / "at_third").exists(), proc)
     proc.kill()
     proc.wait()
@@ -106,7 +107,6 @@ def test_kill_9_mid_run_then_resume_writes_the_unbroken_rows(tmp_path):
     logs = []
     train.train(run, parts, progress=False, log=logs.append, resume=True)
     assert "at env step 200" in logs[0]
-    train.train(run, tmp_path / "whole", progress=False, log=lambda m: None)
     whole = _rows(tmp_path / "whole" / "metrics.csv")
     assert len(whole) == 4 and _rows(parts / "metrics.csv") == whole
 
