@@ -3,6 +3,11 @@
 A new env is one module plus one line in `_REGISTRY`: "module:attribute" of a
 factory whose keyword arguments (with defaults) are the env's options. Modules
 are imported lazily so that `names()` and argument checking stay cheap.
+
+Some options only shape training, such as a curriculum over initial states
+(stack's `pregrasp`, `held`). `eval_options(name, env_options)` returns the
+options with those set back to their defaults, so an evaluation built from a
+run's saved options measures the true task; `training_only(name)` lists them.
 """
 from __future__ import annotations
 
@@ -27,6 +32,12 @@ _REGISTRY = {
     "cartpole_swingup_pixels": "envs.pixels:FACTORIES.cartpole_swingup_pixels",
     "cheetah_run_pixels": "envs.pixels:FACTORIES.cheetah_run_pixels",
     "walker_walk_pixels": "envs.pixels:FACTORIES.walker_walk_pixels",
+}
+
+# Training-only options per env ("module:attribute" of a tuple of option names); absent: none.
+_TRAINING_ONLY = {
+    "stack": "envs.stack:TRAINING_ONLY",
+    "stack_pixels": "envs.stack:TRAINING_ONLY",
 }
 
 
@@ -67,3 +78,22 @@ def make(name: str, **overrides):
         if key not in valid:
             raise ValueError(f"unknown option env.{key} for env {name!r}; valid options: {', '.join(sorted(valid)) or '(none)'}")
     return factory(name)(**overrides)
+
+
+def training_only(name: str) -> tuple:
+    """The env's options that only shape training (curricula); evaluation runs them at their defaults."""
+    factory(name)  # unknown names fail here, with the usual message
+    if name not in _TRAINING_ONLY:
+        return ()
+    module, attr = _TRAINING_ONLY[name].split(":")
+    return tuple(getattr(importlib.import_module(module), attr))
+
+
+def eval_options(name: str, env_options: dict) -> dict:
+    """`env_options` with every training-only option that it sets put back to its default.
+
+    The trainer and `eval` build their evaluation env from this, so that an agent
+    trained with a curriculum is measured on the task itself.
+    """
+    defaults = options(name)
+    return {k: defaults[k] if k in training_only(name) else v for k, v in env_options.items()}

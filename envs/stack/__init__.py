@@ -82,7 +82,10 @@ from __future__ import annotations
 
 from envs import core
 
-TRIPLET_CHOICES = (1, 2, 3, 4, 5)
+TRIPLET_CHOICES = (0, 1, 2, 3, 4, 5)
+# Options that only shape training (a curriculum over initial states); evaluation runs them at their
+# defaults, which are the true task. See envs.eval_options.
+TRAINING_ONLY = ("pregrasp", "held")
 
 OPTION_DOCS = {
     "triplet": "Which RGB-Stacking triplet of red / green / blue objects to stack (shapes in envs.stack).",
@@ -91,14 +94,26 @@ OPTION_DOCS = {
 }
 
 
-def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False):
+def _probability(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+        raise ValueError(f"env.{name}={value!r} is not valid; valid choices: a probability in [0, 1]")
+    return float(value)
+
+
+def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0):
     """The wrapped stacking env (20 Hz control, no action repeat)."""
     if triplet not in TRIPLET_CHOICES or isinstance(triplet, bool):
-        raise ValueError(f"env.triplet={triplet!r} is not valid; valid choices: {', '.join(map(str, TRIPLET_CHOICES))}")
+        raise ValueError(f"env.triplet={triplet!r} is not valid; valid choices: {', '.join(map(str, TRIPLET_CHOICES))} "
+                         "(0: a random triplet per episode)")
     if isinstance(episode_steps, bool) or not isinstance(episode_steps, int) or episode_steps < 1:
         raise ValueError(f"env.episode_steps={episode_steps!r} is not valid; valid choices: an integer >= 1")
     if not isinstance(sparse, bool):
         raise ValueError(f"env.sparse={sparse!r} is not valid; valid choices: True, False")
+    pregrasp, held = _probability("pregrasp", pregrasp), _probability("held", held)
+    if pregrasp + held > 1.0:
+        raise ValueError(f"env.pregrasp={pregrasp!r} plus env.held={held!r} is more than 1; "
+                         "valid choices: probabilities whose sum is at most 1")
     from envs.stack.task import StackEnv
 
-    return core.wrap(StackEnv(triplet=triplet, sparse=sparse), episode_length=episode_steps, action_repeat=1)
+    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held)
+    return core.wrap(env, episode_length=episode_steps, action_repeat=1)

@@ -41,6 +41,7 @@ YAW_LIMIT = math.pi  # rad; wrist targets are clipped to [-YAW_LIMIT, YAW_LIMIT]
 FINGER_MAX = 0.0425  # m per finger, so the opening is 0..85 mm
 PAD_HALF = (0.005, 0.012, 0.02)  # finger pad half sizes (x: thickness, z: height)
 OBJECT_DENSITY = 600.0  # kg/m^3 (3D-printed plastic); a 5 cm cube weighs 75 g
+PARK_DEPTH = 10.0  # m below its object, where the mixture scene keeps the other triplets' visible shapes
 
 
 def _vec(v) -> str:
@@ -78,7 +79,7 @@ def _object_geom(colour: str, shape: Shape) -> str:
 def build_mjcf(triplet: Triplet, timestep: float, iterations: int, ls_iterations: int,
                cone: str = "pyramidal", impratio: float = 1.0,
                pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler") -> str:
-    eulerdamp = "disable" if integrator == "Euler" else "enable"
+    """The scene of one triplet: each object is one box or mesh geom (plus red's grip box)."""
     meshes = "\n    ".join(
         f'<mesh name="{c}_mesh" vertex="{_vec(np.ravel(s.vertices))}"/>'
         for c, s in zip(OBJECTS, triplet.shapes) if s.kind == "mesh"
@@ -88,9 +89,66 @@ def build_mjcf(triplet: Triplet, timestep: float, iterations: int, ls_iterations
         f'<freejoint name="{c}"/>{_object_geom(c, s)}</body>'
         for i, (c, s) in enumerate(zip(OBJECTS, triplet.shapes))
     )
+    grips = [grip_geom_name(c, s) for c, s in zip(OBJECTS, triplet.shapes)]
+    return _document(meshes, bodies, grips, timestep, iterations, ls_iterations, cone, impratio, pad_solimp,
+                     integrator)
+
+
+def _box_corners(half) -> np.ndarray:
+    return np.array([[sx * half[0], sy * half[1], sz * half[2]]
+                     for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+
+
+def build_mixture_mjcf(triplets: dict, active: int, timestep: float, iterations: int, ls_iterations: int,
+                       cone: str = "pyramidal", impratio: float = 1.0,
+                       pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler") -> str:
+    """One variant of the scene that can hold any of `triplets` ({id: Triplet}), with `active` in place.
+
+    Every variant has the same bodies, geoms, geom types and contact pairs, so
+    that the variants differ only in numbers (mesh vertices, geom frames and
+    sizes, inertias) and one compiled MJX program can step any of them:
+      * each object slot (red, green, blue) collides through one convex mesh
+        geom named after the colour (boxes become 8-vertex meshes), invisible
+        (group 3); red's pads touch the invisible box `red_grip` (the whole box
+        for box-shaped reds, the inscribed grip box otherwise);
+      * for the renderer, each slot also carries one visible, massless,
+        non-colliding geom per triplet (`red_t1` ... `blue_t5`, exact shapes);
+        those of the other triplets sit PARK_DEPTH below the object, under
+        the table, where no camera sees them.
+    """
+    meshes, bodies = [], []
+    for i, c in enumerate(OBJECTS):
+        shape = triplets[active].shapes[i]
+        verts = shape.vertices if shape.kind == "mesh" else _box_corners(shape.half_extents)
+        meshes.append(f'<mesh name="{c}_mesh" vertex="{_vec(np.ravel(verts))}"/>')
+        geoms = [f'<geom name="{c}" type="mesh" mesh="{c}_mesh" density="{OBJECT_DENSITY}" contype="0" '
+                 f'conaffinity="0" group="3" rgba="0 0 0 0"/>']
+        if c == "red":
+            hx, hy, hz = shape.half_extents
+            grip = shape.grip_half_y if shape.kind == "mesh" and shape.grip_half_y > 0 else hy
+            geoms.append(f'<geom name="red_grip" type="box" size="{_vec((hx, grip, hz))}" density="0" contype="0" '
+                         f'conaffinity="0" group="3" rgba="0 0 0 0"/>')
+        for t, triplet in triplets.items():
+            s = triplet.shapes[i]
+            pos = f'pos="0 0 {0.0 if t == active else -PARK_DEPTH}"'
+            common = f'name="{c}_t{t}" {pos} rgba="{COLOURS[c]}" density="0" contype="0" conaffinity="0"'
+            if s.kind == "box":
+                geoms.append(f'<geom {common} type="box" size="{_vec(s.half_extents)}"/>')
+            else:
+                meshes.append(f'<mesh name="{c}_t{t}_mesh" vertex="{_vec(np.ravel(s.vertices))}"/>')
+                geoms.append(f'<geom {common} type="mesh" mesh="{c}_t{t}_mesh"/>')
+        bodies.append(f'<body name="{c}" pos="{0.06 * (i - 1):.3f} 0 0.05"><freejoint name="{c}"/>{"".join(geoms)}</body>')
+    return _document("\n    ".join(meshes), "\n    ".join(bodies), ["red_grip", "green", "blue"], timestep,
+                     iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
+
+
+def _document(meshes: str, bodies: str, grips, timestep: float, iterations: int, ls_iterations: int,
+              cone: str, impratio: float, pad_solimp: str, integrator: str) -> str:
+    """The whole MJCF around the object assets and bodies; `grips`: the geom the pads touch on each object."""
+    eulerdamp = "disable" if integrator == "Euler" else "enable"
     pad_pairs = "\n    ".join(
-        f'<pair geom1="{pad}" geom2="{grip_geom_name(c, s)}" friction="1.2 1.2 0.005 0.0001 0.0001" solimp="{pad_solimp}"/>'
-        for pad in ("pad_left", "pad_right") for c, s in zip(OBJECTS, triplet.shapes)
+        f'<pair geom1="{pad}" geom2="{g}" friction="1.2 1.2 0.005 0.0001 0.0001" solimp="{pad_solimp}"/>'
+        for pad in ("pad_left", "pad_right") for g in grips
     )
     obj_pairs = "\n    ".join(
         f'<pair geom1="{a}" geom2="{b}" friction="0.8 0.8 0.005 0.0001 0.0001"/>'
