@@ -1,8 +1,10 @@
-"""Stacking task: oracle success, reward stages, gripper kinematics, rest stability, reset, options.
+"""Stacking task: oracle success, reward stages, gripper kinematics, rest stability, reset, options,
+the mixture of triplets (triplet 0) and the curriculum's starts.
 
-CPU-sized: everything below shares one compiled rollout (32 envs x 400 steps,
-vmapped and scanned), whose per-env policy is either the oracle or a given
-open-loop action sequence.
+CPU-sized: the triplet-1 tests share one compiled rollout (32 envs x 400
+steps, vmapped and scanned), whose per-env policy is either the oracle or a
+given open-loop action sequence; the triplet-0 tests share one short rollout
+of the wrapped env (auto-reset included) with both curriculum starts on.
 """
 from __future__ import annotations
 
@@ -17,7 +19,8 @@ import envs
 from envs.stack import layout as L
 from envs.stack import scene
 from envs.stack.oracle import policy
-from envs.stack.task import StackEnv
+from envs.stack.shapes import TRIPLETS
+from envs.stack.task import HELD_DEPTH, PREGRASP_CLEARANCE, StackEnv
 
 NUM_ENVS = 32
 STEPS = 400
@@ -123,9 +126,14 @@ def test_objects_at_rest_stay_at_rest():
     assert np.all(metrics["success"][:, env_ids] == 0)
 
 
-def test_reset_deterministic_per_key_and_varied_across_keys():
+@functools.lru_cache(maxsize=None)
+def _default_env_and_reset():
     env = envs.make("stack")
-    reset = jax.jit(env.reset)
+    return env, jax.jit(env.reset)
+
+
+def test_reset_deterministic_per_key_and_varied_across_keys():
+    env, reset = _default_env_and_reset()
     a = reset(jax.random.PRNGKey(3))
     b = reset(jax.random.PRNGKey(3))
     c = reset(jax.random.PRNGKey(4))
@@ -142,8 +150,10 @@ def test_reset_deterministic_per_key_and_varied_across_keys():
 
 
 @pytest.mark.parametrize("options, bad", [
-    ({"triplet": 6}, "6"), ({"triplet": 0}, "0"), ({"episode_steps": 0}, "0"),
+    ({"triplet": 6}, "6"), ({"triplet": -1}, "-1"), ({"episode_steps": 0}, "0"),
     ({"sparse": "yes"}, "yes"), ({"bogus": 1}, "bogus"),
+    ({"pregrasp": 1.5}, "1.5"), ({"pregrasp": -0.1}, "-0.1"), ({"pregrasp": True}, "True"),
+    ({"held": "half"}, "half"), ({"pregrasp": 0.7, "held": 0.4}, "0.4"),
 ])
 def test_bad_options_raise(options, bad):
     with pytest.raises(ValueError, match=bad) as err:
@@ -165,3 +175,108 @@ def test_oracle_agent_contract():
     assert action.shape == (2, 5) and bool(jnp.all(jnp.abs(action) <= 1))
     state, metrics = oracle.update(state, None, jax.random.PRNGKey(2))
     assert metrics == {} and oracle.sequence_length(oracle.Config()) >= 1 and oracle.batch_size(oracle.Config()) >= 1
+
+
+# ---------------------------------------------------------------- triplet 0 and the curriculum
+MIX_ENVS = 32
+MIX_EPISODE = 24  # steps per episode: every env auto-resets at step MIX_EPISODE
+MIX_STEPS = MIX_EPISODE + 2
+PREGRASP, HELD = 0.5, 0.25
+
+
+@functools.lru_cache(maxsize=None)
+def _mixture():
+    """Triplet 0 with both curriculum starts, 32 envs: close the fingers for 10 steps, lift for 10, then hold."""
+    env = envs.make("stack", triplet=0, pregrasp=PREGRASP, held=HELD, episode_steps=MIX_EPISODE)
+    actions = np.zeros((MIX_STEPS, MIX_ENVS, 5), np.float32)
+    actions[..., 4] = 1.0
+    actions[10:20, :, 2] = 1.0
+
+    @jax.jit
+    def rollout(keys, actions):
+        start = jax.vmap(env.reset)(keys)
+
+        def body(s, a):
+            s = envs.batch_step(env)(s, a)
+            return s, (s.obs, s.metrics, s.info["triplet"], s.info["first"])
+
+        return start, jax.lax.scan(body, start, actions)[1]
+
+    start, (obs, metrics, triplet, first) = jax.device_get(
+        rollout(jax.random.split(jax.random.PRNGKey(0), MIX_ENVS), jnp.asarray(actions)))
+    return start, obs, metrics, triplet, first
+
+
+def _half_extents(triplets):
+    return np.array([[s.half_extents for s in TRIPLETS[int(t)].shapes] for t in triplets]).reshape(len(triplets), 9)
+
+
+def _start_kinds(start):
+    """Which envs start in the pregrasp and held poses, read off the physical state."""
+    obs = start.obs
+    red_half = obs[:, L.HALF_EXTENTS][:, :3]
+    yaw = np.arctan2(obs[:, L.YAW_SIN], obs[:, L.YAW_COS])
+    q = obs[:, L.RED + 3:L.RED + 7]
+    red_yaw = np.arctan2(2 * (q[:, 1] * q[:, 2] + q[:, 0] * q[:, 3]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+    aligned = np.abs(np.sin(red_yaw - yaw)) < 1e-3  # finger axis along red's grasp axis, mod pi
+    centred = np.linalg.norm(obs[:, L.RED_FROM_TCP], axis=1) < 1e-3  # TCP at red's centre
+    opening = obs[:, L.OPENING]
+    pregrasp = aligned & centred & np.isclose(opening, 2 * (red_half[:, 0] + PREGRASP_CLEARANCE), atol=1e-5)
+    held = aligned & centred & np.isclose(opening, 2 * (red_half[:, 0] - HELD_DEPTH), atol=1e-5)
+    return pregrasp, held
+
+
+def test_triplet_0_draws_every_triplet_and_redraws_per_episode():
+    start, obs, _, triplet, first = _mixture()
+    drawn = start.info["triplet"]
+    assert set(drawn.tolist()) == {1, 2, 3, 4, 5}
+    np.testing.assert_allclose(start.obs[:, L.HALF_EXTENTS], _half_extents(drawn), rtol=1e-6)
+    # Auto-reset: the step after the last of an episode starts a new one, with a new draw.
+    assert np.all(first[MIX_EPISODE] == 1) and np.all(first[:MIX_EPISODE] == 0)
+    assert np.all(triplet[:MIX_EPISODE] == drawn[None])
+    redrawn = triplet[MIX_EPISODE]
+    assert set(redrawn.tolist()) == {1, 2, 3, 4, 5}
+    assert np.mean(redrawn != drawn) > 0.5  # about 4 in 5 envs change triplet
+    np.testing.assert_allclose(obs[MIX_EPISODE][:, L.HALF_EXTENTS], _half_extents(redrawn), rtol=1e-6)
+
+
+def test_pregrasp_and_held_starts_grasp_and_lift():
+    start, obs, metrics, _, _ = _mixture()
+    pregrasp, held = _start_kinds(start)
+    normal = ~pregrasp & ~held
+    # Drawn with the set probabilities (binomial bounds of about +-3 standard deviations).
+    assert 7 <= pregrasp.sum() <= 25 and 2 <= held.sum() <= 15, (pregrasp.sum(), held.sum())
+    tcp_z = start.obs[:, 2]
+    assert np.all(tcp_z[normal] >= 0.12) and np.all(start.obs[normal, L.OPENING] > 0.0849)
+    red_z0 = start.obs[:, L.RED + 2]
+    red_z, grasped = obs[:, :, L.RED + 2], metrics["grasped"]
+    # Pregrasp: open, not touching, red between the pads; closing grasps it, lifting raises it.
+    assert np.all(grasped[0, pregrasp] == 0)
+    assert np.all(grasped[9, pregrasp] == 1)
+    assert np.all(red_z[19, pregrasp] - red_z[9, pregrasp] > 0.02)
+    # Held: grasped from the first step, red neither drops nor jumps while held still, lifting raises it.
+    assert np.all(grasped[:20, held] == 1)
+    assert np.all(np.abs(red_z[9, held] - red_z0[held]) < 1e-3)
+    assert np.all(red_z[19, held] - red_z[9, held] > 0.02)
+    # Normal starts (12-20 cm high) grasp nothing in these 20 steps.
+    assert np.all(grasped[:20, normal] == 0)
+
+
+def test_curriculum_off_by_default():
+    _, reset = _default_env_and_reset()
+    starts = [reset(k) for k in jax.random.split(jax.random.PRNGKey(1), 32)]
+    start = jax.device_get(jax.tree.map(lambda *x: jnp.stack(x), *starts))
+    pregrasp, held = _start_kinds(start)
+    assert not pregrasp.any() and not held.any()
+    assert np.all(start.obs[:, 2] >= 0.12) and np.all(start.obs[:, L.OPENING] > 0.0849)
+
+
+def test_eval_options_resets_the_curriculum():
+    train = {"triplet": 0, "pregrasp": 0.5, "held": 0.2, "sparse": True}
+    assert envs.eval_options("stack", train) == {"triplet": 0, "pregrasp": 0.0, "held": 0.0, "sparse": True}
+    assert envs.eval_options("stack_pixels", {"size": 32, "pregrasp": 1.0}) == {"size": 32, "pregrasp": 0.0}
+    assert set(envs.training_only("stack")) == {"pregrasp", "held"}
+    assert envs.eval_options("cheetah_run", {"episode_steps": 10}) == {"episode_steps": 10}
+    assert envs.make("stack", **envs.eval_options("stack", train)).unwrapped.pregrasp == 0.0
+    with pytest.raises(ValueError, match="unknown env"):
+        envs.eval_options("nope", {})

@@ -13,7 +13,7 @@ Velocities are integrated into position-actuator targets, kept within 2 cm of
 the TCP (no wind-up when blocked) and clipped to the 0.25 x 0.25 x 0.2 m
 workspace above the table.
 
-Observation: flat float32 [60], layout in envs.stack.layout.
+Observation: flat float32 [60], layout in envs.stack.layout (the same for every triplet option).
 
 Reward (per step, in [0, 1]), the staged reward of RGB-Stacking: stage k
 contributes (k + r_k) / 5 for the highest stage whose r_k > 0.01:
@@ -42,6 +42,26 @@ vertices (n-gon prisms). At reset every object stands upright on its base face
 at a random yaw, each in its own quadrant of the workspace (jittered as far as
 its footprint allows); the gripper starts at a random position 12-20 cm high
 with a random yaw, fingers open.
+
+Triplet 0 draws one of the five triplets per episode, inside reset (so inside
+the compiled program: a vmapped reset holds all five, and every auto-reset
+draws again). One MJX model holds any triplet (envs.stack.mixture): every
+object slot collides through one convex mesh whose vertices, frame and inertia
+are looked up per env, with the same 12 contact pairs; boxes are 8-vertex
+meshes there, so a triplet's physics under triplet 0 matches its own to
+within the difference between MJX's box and mesh colliders (not bit for bit).
+Episodes carry their triplet in `state.info["triplet"]` (1..5, for every
+`triplet` option); the observation tells the triplets apart by its half
+extents, as before.
+
+Curriculum over initial states (training-only, default 0, see
+envs.eval_options): `pregrasp` is the probability that an episode starts with
+the TCP at red's grasp point, the finger axis on red's grasp axis and each pad
+7 mm from red's grasp face, so closing the fingers grasps red; `held` is the
+probability that it starts with red 1-5 cm above the table, pinched between
+the pads with the fingers commanded closed. Both starts are drawn per episode
+in reset with jax.random, at rest (held: within 0.1 mm of its equilibrium),
+and work under any triplet. Their sum is at most 1.
 
 Physics: timestep 10 ms, 5 substeps per 50 ms control step (20 Hz),
 semi-implicit Euler with `eulerdamp` disabled, Newton solver with 4

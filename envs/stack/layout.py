@@ -8,8 +8,9 @@
   32:45  blue:  same
   45:48  red - TCP
   48:51  blue - red
-  51:60  half extents of the red, green, blue bounding boxes (constant per triplet;
-         they let one policy tell the shapes apart and let the oracle plan heights)
+  51:60  half extents of the red, green, blue bounding boxes (constant per episode,
+         different for each triplet: they tell the triplets apart under triplet 0,
+         where each episode draws one, and let the oracle plan heights)
 """
 TCP = slice(0, 3)
 YAW_SIN, YAW_COS, OPENING = 3, 4, 5
