@@ -30,7 +30,7 @@ TOUCH_DIST = 1e-3  # m; geoms closer than this count as touching
 # the open pads stay clear of the neighbouring quadrants' objects.
 PREGRASP_CLEARANCE = 0.007
 # m each pad starts inside red's grasp face at a held start: about the depth at which the pad contacts balance
-# the closed fingers' squeeze (0.1-0.2 mm), so the contacts act from the first substep (at exactly zero depth
+# the closed fingers' squeeze (0.2-0.3 mm), so the contacts act from the first substep (at exactly zero depth
 # they do not, and the fingers lunge 2 mm into red while red drops 1 mm).
 HELD_DEPTH = 2e-4
 
@@ -67,7 +67,7 @@ class StackEnv:
         self.pregrasp = float(pregrasp)
         self.held = float(held)
         physics = (timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
-        # The triplets an episode can draw; episodes carry the index into this tuple.
+        # The triplets an episode can draw (info["triplet"] is one of them; its position here indexes the tables).
         self.triplet_ids = tuple(TRIPLETS) if triplet == 0 else (triplet,)
         if triplet == 0:
             self.mixture = Mixture(TRIPLETS, *physics)
