@@ -108,9 +108,14 @@ TRIPLET_CHOICES = (0, 1, 2, 3, 4, 5)
 TRAINING_ONLY = ("pregrasp", "held")
 
 OPTION_DOCS = {
-    "triplet": "Which RGB-Stacking triplet of red / green / blue objects to stack (shapes in envs.stack).",
+    "triplet": "Which RGB-Stacking triplet of red / green / blue objects to stack (shapes in envs.stack); "
+               "0 draws one of the five per episode.",
     "episode_steps": "Control steps (20 Hz) per episode; episodes end only by this truncation.",
     "sparse": "Reward 1 per step while stacked (the success metric) instead of the staged reward in [0, 1].",
+    "pregrasp": "Training only: probability that an episode starts with the open gripper around red, ready to "
+                "close on it (curriculum; evaluation uses 0).",
+    "held": "Training only: probability that an episode starts with red lifted in the closed gripper "
+            "(curriculum; evaluation uses 0); pregrasp + held <= 1.",
 }
 
 
