@@ -1,7 +1,8 @@
 """The fused training program: act -> env step -> replay add -> K updates, as one `lax.scan`.
 
 `build(env, agent, agent_config, train_config)` returns a `Program` of jittable
-pure functions over a `Carry` pytree. The host loop in `jaxrl_stack.train`
+pure functions over a `Carry` pytree; `agent` is an `agents.Agent` record, whose
+fields are all the loop reads of it. The host loop in `jaxrl_stack.train`
 calls `chunk` repeatedly and evaluates between chunks; a seed sweep is the same
 functions under `jax.vmap` over a leading seed axis of the carry.
 """
@@ -15,6 +16,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxrl_stack import replay as rb
+from jaxrl_stack.agents import Agent
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,9 +100,11 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     n = cfg.num_envs
     ar = spec.action_repeat
     per_iteration = n * ar
+    if not isinstance(agent, Agent):
+        raise TypeError(f"loop.build takes an agents.Agent record (as agents.get returns), got {type(agent).__name__}")
     seq_len = agent.sequence_length(agent_config)
     # An agent whose sequences may run on into the next episode says so (replay.sample's cross_episodes).
-    cross = bool(getattr(agent, "crosses_episodes", lambda c: False)(agent_config))
+    cross = bool(agent.crosses_episodes(agent_config))
     batch = agent.batch_size(agent_config)
     warmup_iterations = -(-cfg.warmup_steps // per_iteration)
     # Chunks of equal length (one compile) that cover total_steps with the least overshoot.
@@ -108,7 +112,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     num_chunks = max(1, min(total_iterations, round(cfg.total_steps / cfg.eval_every)))
     steps_per_chunk = -(-total_iterations // num_chunks)
     capacity = capacity_for(cfg, ar)
-    has_pretrain = hasattr(agent, "pretrain_steps") and agent.pretrain_steps(agent_config) > 0
+    has_pretrain = agent.pretrain_steps(agent_config) > 0
     reset = jax.vmap(env.reset)
     has_success = "success" in jax.eval_shape(env.reset, jax.random.PRNGKey(0)).metrics
     step_env = envs_pkg.batch_step(env)  # resets computed only when some env needs one
@@ -152,7 +156,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         def random(_):
             a = jax.random.uniform(k_random, (n, spec.action_size), minval=-1.0, maxval=1.0)
             # Keep the actor memory in step with the episodes even while acting randomly.
-            if hasattr(agent, "observe"):
+            if agent.observe is not None:
                 return a, agent.observe(carry.agent, carry.actor, env_state.obs, first, a)
             _, actor = agent.act(carry.agent, carry.actor, env_state.obs, first, k_act, True)
             return a, actor

@@ -21,7 +21,7 @@ AGENT_CFG = sac.Config(hidden=(32, 32), batch_size=32)
 @pytest.fixture(scope="module")
 def program():
     env = envs.make("toy_point", episode_length=20)
-    return loop.build(env, sac, AGENT_CFG, CFG)
+    return loop.build(env, sac.AGENT, AGENT_CFG, CFG)
 
 
 def _run(program, seed, chunks=3):
@@ -247,13 +247,13 @@ def test_eval_sampled_evaluates_the_sampling_policy_too(tmp_path):
     """train.eval_sampled adds eval_return_sampled: the same episodes' count with sampled actions,
     which for an untrained SAC policy (wide Gaussian) give other returns than its mean action."""
     env = envs.make("toy_point", episode_length=20)
-    both = loop.build(env, sac, AGENT_CFG, dataclasses.replace(CFG, eval_sampled=True))
+    both = loop.build(env, sac.AGENT, AGENT_CFG, dataclasses.replace(CFG, eval_sampled=True))
     agent_state = jax.jit(both.init)(jax.random.PRNGKey(0)).agent
     out = jax.device_get(jax.jit(both.evaluate)(agent_state, jax.random.PRNGKey(1)))
     assert {"eval_return", "eval_return_std", "eval_return_sampled", "eval_return_sampled_std"} <= set(out)
     assert np.isfinite(out["eval_return_sampled"]) and out["eval_return_sampled"] != out["eval_return"]
     # The mean-action evaluation is the one a run without the option reports, for the same key.
-    plain = jax.device_get(jax.jit(loop.build(env, sac, AGENT_CFG, CFG).evaluate)(agent_state, jax.random.PRNGKey(1)))
+    plain = jax.device_get(jax.jit(loop.build(env, sac.AGENT, AGENT_CFG, CFG).evaluate)(agent_state, jax.random.PRNGKey(1)))
     assert set(plain) == {"eval_return", "eval_return_std"}
     assert plain["eval_return"] == pytest.approx(float(out["eval_return"]))
 
@@ -287,9 +287,7 @@ def test_replay_rows_align_obs_action_and_the_reward_it_earned(program):
 
 
 def test_an_agent_that_crosses_episodes_gets_such_samples(monkeypatch):
-    """agents' optional crosses_episodes(config) reaches replay.sample's cross_episodes."""
-    import types
-
+    """The Agent record's crosses_episodes(config) (default: False) reaches replay.sample's cross_episodes."""
     seen = []
     real = loop.rb.sample
 
@@ -300,9 +298,7 @@ def test_an_agent_that_crosses_episodes_gets_such_samples(monkeypatch):
     monkeypatch.setattr(loop.rb, "sample", recording)
     env = envs.make("toy_point", episode_length=20)
     for crosses in (False, True):
-        agent = types.SimpleNamespace(**{k: getattr(sac, k) for k in dir(sac) if not k.startswith("__")})
-        if crosses:
-            agent.crosses_episodes = lambda config: True
+        agent = dataclasses.replace(sac.AGENT, crosses_episodes=lambda config: True) if crosses else sac.AGENT
         seen.clear()
         program = loop.build(env, agent, AGENT_CFG, CFG)
         jax.eval_shape(program.chunk, jax.eval_shape(program.init, jax.random.PRNGKey(0)))
@@ -313,7 +309,7 @@ def test_demo_envs_act_with_the_scripted_policy_and_store_rows_like_the_agent():
     env = envs.make("toy_point", episode_length=20)
     cfg = dataclasses.replace(CFG, demo_envs=1)
     demo = lambda obs, key: jax.numpy.full((obs.shape[0], 1), 0.5)  # noqa: E731
-    program = loop.build(env, sac, AGENT_CFG, cfg, demo_act=demo)
+    program = loop.build(env, sac.AGENT, AGENT_CFG, cfg, demo_act=demo)
     carry = jax.jit(program.init)(jax.random.PRNGKey(0))
     carry, _ = jax.jit(program.chunk)(carry)
     data = jax.device_get(carry.replay.data)
@@ -335,3 +331,24 @@ def test_demo_envs_need_an_oracle_and_an_agent_env():
         resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "4"})
     with pytest.raises(ConfigError, match="scripted oracle"):  # found by resolve, before anything is built
         resolve("toy_point", "sac", overrides={"train.num_envs": "4", "train.demo_envs": "1"})
+
+
+def test_every_registered_agent_is_an_agent_record_and_the_loop_takes_only_those():
+    from jaxrl_stack import agents
+
+    for name in agents.names():
+        agent = agents.get(name)
+        assert isinstance(agent, agents.Agent), name
+        config = agent.Config()
+        assert agent.sequence_length(config) >= 1 and agent.batch_size(config) >= 1, name
+        assert isinstance(agent.crosses_episodes(config), bool), name
+        assert agent.pretrain_steps(config) == 0 or agent.pretrain_update is not None, name
+    # Defaults of the optional hooks: no memory, acting advances it, no pre-training, one episode per sample.
+    plain = agents.get("random")
+    assert plain.init_carry(None, 3) == () and plain.observe is None
+    assert plain.pretrain_steps(plain.Config()) == 0 and plain.pretrain_update is None
+    assert plain.crosses_episodes(plain.Config()) is False
+    with pytest.raises(TypeError, match="pretrain_steps needs pretrain_update"):
+        dataclasses.replace(plain, pretrain_steps=lambda config: 5)
+    with pytest.raises(TypeError, match="agents.Agent record"):
+        loop.build(envs.make("toy_point", episode_length=20), sac, AGENT_CFG, CFG)

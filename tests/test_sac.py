@@ -24,7 +24,7 @@ def test_act_shapes_and_bounds():
     state = sac.init(jax.random.PRNGKey(0), SPEC, cfg)
     obs = jax.random.normal(jax.random.PRNGKey(1), (5, 3)) * 10
     for explore in (True, False):
-        a, carry = sac.act(state, sac.init_carry(state, 5), obs, jnp.zeros(5), jax.random.PRNGKey(2), explore)
+        a, carry = sac.act(state, sac.AGENT.init_carry(state, 5), obs, jnp.zeros(5), jax.random.PRNGKey(2), explore)
         assert a.shape == (5, 2) and a.dtype == jnp.float32 and carry == ()
         assert np.all(np.abs(a) <= 1)
     a1, _ = sac.act(state, (), obs, jnp.zeros(5), jax.random.PRNGKey(3), False)

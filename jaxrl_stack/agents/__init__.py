@@ -1,12 +1,12 @@
 """Agent registry and the Agent contract.
 
-Every agent is one module exposing, as module-level pure functions:
+An agent is one module of pure functions that ends with `AGENT = Agent(...)`, the record the loop
+reads; `get(name)` returns it. Its fields:
 
     Config                                   frozen dataclass, one docstring line per field
     init(key, spec, config)                  -> AgentState  (config and spec kept as static fields)
         raises a one-line ValueError for a spec it cannot use (e.g. pixels for a state agent):
         config.resolve traces init on the env's spec, so the user sees it before anything compiles
-    init_carry(state, num_envs)              -> ActorCarry  (per-env memory; () when none)
     act(state, carry, obs, first, key, explore) -> (action [N, A] in [-1, 1], carry)
         obs: [N, ...] batched observations; first: float32 [N], 1 where env n just reset,
         so its memory must restart; explore: Python bool (training noise vs evaluation)
@@ -15,19 +15,63 @@ Every agent is one module exposing, as module-level pure functions:
     sequence_length(config)                  -> int, the L of the replay samples update needs
     batch_size(config)                       -> int, B
 
-Optional:
+Optional, with the default that an agent without the feature needs:
+    init_carry(state, num_envs) -> ActorCarry: per-env memory of the actor.
+        Default: no memory, ().
     observe(state, carry, obs, first, action) -> carry: advance the actor memory for an action
-        chosen outside the agent (the loop's random warm-up); without it the loop calls act.
+        chosen outside the agent (the loop's random warm-up).
+        Default None: the loop calls act and keeps its carry (right for an agent without memory).
     pretrain_steps(config) -> int and pretrain_update(state, batch, key) -> (state, metrics):
-        run that many times once, right after warm-up (SLAC's model pre-training).
+        run pretrain_update that many times once, right after warm-up (SLAC's model pre-training).
+        Default: 0 steps, no pretrain_update; an agent that sets pretrain_steps sets pretrain_update.
     crosses_episodes(config) -> bool: True to get replay sequences that may run on into the next
         episode (replay.sample's cross_episodes; the agent then reads "first" to handle the start).
+        Default: False.
 
 A new agent is one module plus one line in `_REGISTRY`.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
+from typing import Callable
+
+
+def no_memory(state, num_envs: int):
+    """init_carry of an agent whose actor keeps no per-env memory."""
+    return ()
+
+
+def no_pretraining(config) -> int:
+    """pretrain_steps of an agent without a pre-training phase."""
+    return 0
+
+
+def within_episodes(config) -> bool:
+    """crosses_episodes of an agent whose replay sequences stay inside one episode."""
+    return False
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """One agent's configuration class and functions (see the module docstring for each field)."""
+
+    Config: type
+    init: Callable
+    act: Callable
+    update: Callable
+    sequence_length: Callable
+    batch_size: Callable
+    init_carry: Callable = no_memory
+    observe: Callable | None = None
+    pretrain_steps: Callable = no_pretraining
+    pretrain_update: Callable | None = None
+    crosses_episodes: Callable = within_episodes
+
+    def __post_init__(self):
+        if self.pretrain_steps is not no_pretraining and self.pretrain_update is None:
+            raise TypeError("an Agent with pretrain_steps needs pretrain_update")
+
 
 _REGISTRY = {
     "sac": "jaxrl_stack.agents.sac",
@@ -42,7 +86,7 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def get(name: str):
+def get(name: str) -> Agent:
     if name not in _REGISTRY:
         raise ValueError(f"unknown agent {name!r}; valid agents: {', '.join(names())}")
-    return importlib.import_module(_REGISTRY[name])
+    return importlib.import_module(_REGISTRY[name]).AGENT

@@ -1,7 +1,8 @@
 """Scripted oracle for the stacking task, wrapped as an agent (`--agent oracle`).
 
-It does not learn: `update` is a no-op. `act` reads the flat state observation
-of the `stack` env (or the "state" entry of a pixel observation) and applies
+It does not learn: its state, `update` (a no-op) and replay sizes are the
+random agent's. `act` reads the flat state observation of the `stack` env (or
+the "state" entry of a pixel observation) and applies
 `envs.stack.oracle.policy` to every env.
 
 Documented exception to "an agent never imports an env": the oracle is by
@@ -12,14 +13,13 @@ module only adapts it to the Agent contract.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
 from envs.stack import layout
 from envs.stack.oracle import policy
+from jaxrl_stack.agents import random_agent
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,37 +30,18 @@ class Config:
     """Std of Gaussian action noise added when exploring (0: the pure oracle)."""
 
 
-@struct.dataclass
-class AgentState:
-    step: jax.Array
-    config: Config = struct.field(pytree_node=False)
-    spec: Any = struct.field(pytree_node=False)
-
-
 def _state_obs(obs):
     return obs.get("state") if isinstance(obs, dict) else obs
 
 
-def init(key, spec, config: Config) -> AgentState:
+def init(key, spec, config: Config) -> random_agent.AgentState:
     obs = _state_obs(spec.obs)
     size = obs.shape[-1] if obs is not None else None
     if size != layout.OBS_SIZE or spec.action_size != 5:
         raise ValueError(
             f"agent oracle needs the stack env's state observation ({layout.OBS_SIZE} floats, 5 actions), "
             f"got obs size {size} and {spec.action_size} actions; valid env: stack")
-    return AgentState(step=jnp.zeros((), jnp.int32), config=config, spec=spec)
-
-
-def sequence_length(config: Config) -> int:
-    return 1
-
-
-def batch_size(config: Config) -> int:
-    return config.batch_size
-
-
-def init_carry(state, num_envs):
-    return ()
+    return random_agent.AgentState(step=jnp.zeros((), jnp.int32), config=config, spec=spec)
 
 
 def act(state, carry, obs, first, key, explore):
@@ -70,5 +51,5 @@ def act(state, carry, obs, first, key, explore):
     return jnp.clip(action, -1.0, 1.0), carry
 
 
-def update(state, batch, key):
-    return state.replace(step=state.step + 1), {}
+# Learning, state and replay sizes are the random agent's: neither learns.
+AGENT = dataclasses.replace(random_agent.AGENT, Config=Config, init=init, act=act)

@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxrl_stack.agents import Agent
+
 
 @dataclasses.dataclass(frozen=True)
 class Config:
@@ -34,14 +36,6 @@ def batch_size(config: Config) -> int:
     return config.batch_size
 
 
-def observe(state, carry, obs, first, action):
-    return carry
-
-
-def init_carry(state, num_envs):
-    return ()
-
-
 def act(state, carry, obs, first, key, explore):
     n = first.shape[0]
     return jax.random.uniform(key, (n, state.spec.action_size), minval=-1.0, maxval=1.0), carry
@@ -49,3 +43,7 @@ def act(state, carry, obs, first, key, explore):
 
 def update(state, batch, key):
     return state.replace(step=state.step + 1), {}
+
+
+AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+              batch_size=batch_size)

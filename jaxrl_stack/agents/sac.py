@@ -2,20 +2,22 @@
 
 Twin Q critics with Polyak-averaged targets, a tanh-squashed Gaussian policy and
 automatic temperature tuning toward a target entropy of -|A|. Pure functions of
-an `AgentState`; the config and env spec ride along as static fields.
+an `AgentState`; the config and env spec ride along as static fields. The actor,
+critics, losses, temperature and optimiser are `actor_critic`'s (shared with SLAC);
+this module adds the n-step transitions, the observation statistics and the
+order of the steps.
 """
 from __future__ import annotations
 
 import dataclasses
 from typing import Any
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
-from jaxrl_stack.networks import MLP, sample_tanh_gaussian
+from jaxrl_stack.agents import Agent
+from jaxrl_stack.agents import actor_critic as ac
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,33 +60,6 @@ class Config:
             raise ValueError(f"agent.n_step={self.n_step!r} is not valid; valid choices: an integer >= 1")
 
 
-class Critic(nn.Module):
-    hidden: tuple
-    layer_norm: bool
-
-    @nn.compact
-    def __call__(self, obs, action):
-        x = jnp.concatenate([obs, action], -1)
-        q1 = MLP(self.hidden, 1, layer_norm=self.layer_norm)(x)[..., 0]
-        q2 = MLP(self.hidden, 1, layer_norm=self.layer_norm)(x)[..., 0]
-        return q1, q2
-
-
-class Actor(nn.Module):
-    hidden: tuple
-    action_size: int
-    log_std_min: float
-    log_std_max: float
-
-    @nn.compact
-    def __call__(self, obs):
-        out = MLP(self.hidden, 2 * self.action_size)(obs)
-        mean, log_std = jnp.split(out, 2, -1)
-        # Smoothly squash log_std into [min, max].
-        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (jnp.tanh(log_std) + 1)
-        return mean, log_std
-
-
 @struct.dataclass
 class AgentState:
     actor: Any
@@ -101,16 +76,13 @@ class AgentState:
 
 
 def _nets(config: Config, action_size: int):
-    actor = Actor(tuple(config.hidden), action_size, config.log_std_min, config.log_std_max)
-    critic = Critic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm)
+    actor = ac.Actor(tuple(config.hidden), action_size, config.log_std_min, config.log_std_max)
+    critic = ac.TwinCritic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm)
     return actor, critic
 
 
 def _optimizer(config: Config):
-    tx = optax.adam(config.lr)
-    if config.max_grad_norm > 0:
-        tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
-    return tx
+    return ac.adam(config.lr, config.max_grad_norm)
 
 
 def _flat_obs(obs):
@@ -149,21 +121,15 @@ def init(key, spec, config: Config) -> AgentState:
         raise ValueError("sac works on state observations; use a state env (e.g. 'stack', not 'stack_pixels')")
     obs_dim = spec.obs["state"].shape[-1] if isinstance(spec.obs, dict) else spec.obs.shape[-1]
     actor, critic = _nets(config, spec.action_size)
-    k1, k2 = jax.random.split(key)
+    k_actor, k_critic = jax.random.split(key)
     obs = jnp.zeros((1, obs_dim))
-    act = jnp.zeros((1, spec.action_size))
-    actor_params = actor.init(k1, obs)
-    critic_params = critic.init(k2, obs, act)
-    log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
     tx = _optimizer(config)
     stats = None
     if config.obs_norm:  # until the first update: mean 0, variance 1
         stats = dict(count=jnp.zeros((), jnp.float32), mean=jnp.zeros(obs_dim), var=jnp.ones(obs_dim))
-    return AgentState(
-        actor=actor_params, critic=critic_params, target_critic=critic_params, log_alpha=log_alpha,
-        actor_opt=tx.init(actor_params), critic_opt=tx.init(critic_params), alpha_opt=tx.init(log_alpha),
-        step=jnp.zeros((), jnp.int32), obs_stats=stats, config=config, spec=spec,
-    )
+    fields = ac.init(k_actor, k_critic, actor, critic, obs, obs, jnp.zeros((1, spec.action_size)), config.init_alpha,
+                     tx, tx, tx)
+    return AgentState(**fields, step=jnp.zeros((), jnp.int32), obs_stats=stats, config=config, spec=spec)
 
 
 def sequence_length(config: Config) -> int:
@@ -174,25 +140,11 @@ def batch_size(config: Config) -> int:
     return config.batch_size
 
 
-def observe(state, carry, obs, first, action):
-    return carry
-
-
-def init_carry(state: AgentState, num_envs: int):
-    return ()
-
-
-def _sample_action(actor, params, obs, key):
-    """Reparameterised tanh-Gaussian sample and its log-probability."""
-    mean, log_std = actor.apply(params, obs)
-    return sample_tanh_gaussian(mean, log_std, key)
-
-
 def act(state: AgentState, carry, obs, first, key, explore: bool):
     actor, _ = _nets(state.config, state.spec.action_size)
     obs = normalize(state.obs_stats, _flat_obs(obs))
     if explore:
-        action, _ = _sample_action(actor, state.actor, obs, key)
+        action, _ = ac.sample_action(actor, state.actor, obs, key)
     else:
         mean, _ = actor.apply(state.actor, obs)
         action = jnp.tanh(mean)
@@ -224,59 +176,25 @@ def transitions(batch, gamma: float):
 
 
 def critic_loss(critic_params, state: AgentState, tr, key):
-    cfg = state.config
-    actor, critic = _nets(cfg, state.spec.action_size)
-    next_action, next_log_prob = _sample_action(actor, state.actor, tr["next_obs"], key)
-    tq1, tq2 = critic.apply(state.target_critic, tr["next_obs"], next_action)
-    alpha = jnp.exp(state.log_alpha)
-    target_v = jnp.minimum(tq1, tq2) - alpha * next_log_prob
-    target = jax.lax.stop_gradient(tr["reward"] + tr["discount"] * target_v)
-    q1, q2 = critic.apply(critic_params, tr["obs"], tr["action"])
-    w = tr["weight"]
-    loss = jnp.sum(w * ((q1 - target) ** 2 + (q2 - target) ** 2)) / jnp.maximum(w.sum(), 1.0)
-    return loss, dict(critic_loss=loss, q_mean=jnp.sum(w * q1) / jnp.maximum(w.sum(), 1.0))
-
-
-def actor_loss(actor_params, state: AgentState, tr, key):
-    actor, critic = _nets(state.config, state.spec.action_size)
-    action, log_prob = _sample_action(actor, actor_params, tr["obs"], key)
-    q1, q2 = critic.apply(state.critic, tr["obs"], action)
-    alpha = jnp.exp(state.log_alpha)
-    w = tr["weight"]
-    loss = jnp.sum(w * (alpha * log_prob - jnp.minimum(q1, q2))) / jnp.maximum(w.sum(), 1.0)
-    entropy = -jnp.sum(w * log_prob) / jnp.maximum(w.sum(), 1.0)
-    return loss, dict(actor_loss=loss, entropy=entropy)
-
-
-def alpha_loss(log_alpha, state: AgentState, entropy):
-    target = -state.config.target_entropy_scale * state.spec.action_size
-    # Gradient raises alpha when entropy is below target, lowers it when above.
-    return log_alpha * jax.lax.stop_gradient(entropy - target)
+    """The twin critics' TD loss on n-step transitions (`transitions`), as `update` takes it."""
+    return ac.critic_loss(critic_params, state, *_nets(state.config, state.spec.action_size), tr, key)
 
 
 def update(state: AgentState, batch, key):
+    """One critic step, then (every actor_update_every updates) one actor and temperature step on the
+    critics just updated."""
     cfg = state.config
     tx = _optimizer(cfg)
+    actor, critic = _nets(cfg, state.spec.action_size)
     tr = transitions(batch, cfg.gamma)
     stats = update_stats(state.obs_stats, tr["obs"], tr["weight"])
     tr = dict(tr, obs=normalize(stats, tr["obs"]), next_obs=normalize(stats, tr["next_obs"]))
     state = state.replace(obs_stats=stats)
     k_critic, k_actor = jax.random.split(key)
-
-    grads, metrics = jax.grad(critic_loss, has_aux=True)(state.critic, state, tr, k_critic)
-    updates, critic_opt = tx.update(grads, state.critic_opt, state.critic)
-    critic = optax.apply_updates(state.critic, updates)
-    target = optax.incremental_update(critic, state.target_critic, cfg.tau)
-    state = state.replace(critic=critic, critic_opt=critic_opt, target_critic=target)
+    state, metrics = ac.critic_step(state, actor, critic, tx, tr, k_critic, cfg.tau)
 
     def actor_step(state):
-        grads, m = jax.grad(actor_loss, has_aux=True)(state.actor, state, tr, k_actor)
-        updates, actor_opt = tx.update(grads, state.actor_opt, state.actor)
-        actor = optax.apply_updates(state.actor, updates)
-        a_grad = jax.grad(alpha_loss)(state.log_alpha, state, m["entropy"])
-        a_updates, alpha_opt = tx.update(a_grad, state.alpha_opt, state.log_alpha)
-        log_alpha = optax.apply_updates(state.log_alpha, a_updates)
-        return state.replace(actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt), m
+        return ac.actor_step(state, actor, critic, tx, tx, tr, k_actor)
 
     if cfg.actor_update_every == 1:
         state, m = actor_step(state)
@@ -286,3 +204,7 @@ def update(state: AgentState, batch, key):
         state, m = jax.lax.cond(state.step % cfg.actor_update_every == 0, actor_step, skip, state)
     metrics.update(m, alpha=jnp.exp(state.log_alpha))
     return state.replace(step=state.step + 1), metrics
+
+
+AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+              batch_size=batch_size)

@@ -44,10 +44,11 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
-from jaxrl_stack.networks import MLP, UPSAMPLES, ConvDecoder, ConvEncoder, sample_tanh_gaussian
+from jaxrl_stack.agents import Agent
+from jaxrl_stack.agents import actor_critic as ac
+from jaxrl_stack.networks import UPSAMPLES, ConvDecoder, ConvEncoder
 
 
 CONV_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
@@ -208,33 +209,12 @@ class LatentModel(nn.Module):
         return mean[..., 0], std[..., 0]
 
 
-class Critic(nn.Module):
-    hidden: tuple
-
-    @nn.compact
-    def __call__(self, z, action):
-        x = jnp.concatenate([z, action], -1)
-        q1, q2 = (MLP(self.hidden, 1, hidden_init=_GLOROT)(x)[..., 0] for _ in range(2))
-        return q1, q2
-
-
-class Actor(nn.Module):
-    hidden: tuple
-    action_size: int
-    log_std_min: float
-    log_std_max: float
-
-    @nn.compact
-    def __call__(self, x):
-        mean, log_std = jnp.split(MLP(self.hidden, 2 * self.action_size, hidden_init=_GLOROT)(x), 2, -1)
-        return mean, jnp.clip(log_std, self.log_std_min, self.log_std_max)
-
-
 def build_networks(config: Config, spec):
     """The (latent model, actor, critic) Flax modules of a config and env spec."""
     model = LatentModel(config, _image_shape(spec))
-    actor = Actor(tuple(config.hidden), spec.action_size, config.log_std_min, config.log_std_max)
-    critic = Critic(tuple(config.hidden))
+    actor = ac.Actor(tuple(config.hidden), spec.action_size, config.log_std_min, config.log_std_max,
+                     log_std_bound="clip", hidden_init=_GLOROT)  # on the window of features and actions
+    critic = ac.TwinCritic(tuple(config.hidden), hidden_init=_GLOROT)  # on the latent
     return model, actor, critic
 
 
@@ -282,10 +262,7 @@ class ActorCarry:
 
 def optimizer(config: Config, lr: float):
     """Adam at `lr`, after clipping the global gradient norm when config.max_grad_norm > 0."""
-    tx = optax.adam(lr)
-    if config.max_grad_norm > 0:
-        tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
-    return tx
+    return ac.adam(lr, config.max_grad_norm)
 
 
 def init(key, spec, config: Config) -> AgentState:
@@ -300,17 +277,16 @@ def init(key, spec, config: Config) -> AgentState:
     a = jnp.zeros((1, spec.action_size))
     model_params = model.init(k_model, jnp.zeros((1,) + _image_shape(spec)), a)
     actor_in = config.history_length * config.feature_size + (config.history_length - 1) * spec.action_size
-    actor_params = actor.init(k_actor, jnp.zeros((1, actor_in)))
-    critic_params = critic.init(k_critic, jnp.zeros((1, config.latent1_size + config.latent2_size)), a)
-    log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
-    return AgentState(
-        model=model_params, actor=actor_params, critic=critic_params, target_critic=critic_params,
-        log_alpha=log_alpha, model_opt=optimizer(config, config.model_lr).init(model_params),
-        actor_opt=optimizer(config, config.actor_lr).init(actor_params),
-        critic_opt=optimizer(config, config.critic_lr).init(critic_params),
-        alpha_opt=optimizer(config, config.alpha_lr).init(log_alpha),
-        step=jnp.zeros((), jnp.int32), model_step=jnp.zeros((), jnp.int32), config=config, spec=spec,
-    )
+    fields = ac.init(k_actor, k_critic, actor, critic, jnp.zeros((1, actor_in)),
+                     jnp.zeros((1, config.latent1_size + config.latent2_size)), a, config.init_alpha,
+                     *_ac_optimizers(config))
+    return AgentState(model=model_params, model_opt=optimizer(config, config.model_lr).init(model_params), **fields,
+                      step=jnp.zeros((), jnp.int32), model_step=jnp.zeros((), jnp.int32), config=config, spec=spec)
+
+
+def _ac_optimizers(config: Config):
+    """The actor's, critics' and temperature's optimisers."""
+    return tuple(optimizer(config, lr) for lr in (config.actor_lr, config.critic_lr, config.alpha_lr))
 
 
 def sequence_length(config: Config) -> int:
@@ -344,12 +320,6 @@ def _actor_input(features, actions):
     return jnp.concatenate([features.reshape(features.shape[0], -1), actions.reshape(actions.shape[0], -1)], -1)
 
 
-def _sample_action(actor, params, x, key):
-    """Reparameterised tanh-Gaussian sample and its log-probability."""
-    mean, log_std = actor.apply(params, x)
-    return sample_tanh_gaussian(mean, log_std, key)
-
-
 def _slide(carry: ActorCarry, obs, first):
     """The window with the new frame appended; an env that just reset is filled with it, zero actions."""
     pixels = obs["pixels"]  # [N, *pixels shape] uint8
@@ -375,7 +345,7 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     features = model.apply(state.model, model_images(frames, state.spec), method=LatentModel.encode)
     x = _actor_input(features, actions)
     if explore:
-        action, _ = _sample_action(actor, state.actor, x, key)
+        action, _ = ac.sample_action(actor, state.actor, x, key)
     else:
         action = jnp.tanh(actor.apply(state.actor, x)[0])
     actions = jnp.concatenate([actions, action[:, None]], 1)[:, 1:]
@@ -469,9 +439,8 @@ def _model_step(state: AgentState, batch, key):
     cfg = state.config
     sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
     grads, metrics = jax.grad(model_loss, has_aux=True)(state.model, state, sub, key)
-    updates, model_opt = optimizer(cfg, cfg.model_lr).update(grads, state.model_opt, state.model)
-    state = state.replace(model=optax.apply_updates(state.model, updates), model_opt=model_opt,
-                          model_step=state.model_step + 1)
+    model, model_opt = ac.apply_gradients(optimizer(cfg, cfg.model_lr), grads, state.model_opt, state.model)
+    state = state.replace(model=model, model_opt=model_opt, model_step=state.model_step + 1)
     return state, metrics
 
 
@@ -521,54 +490,21 @@ def _window(features, actions, first):
     return features, actions
 
 
-def _wmean(x, w):
-    return jnp.sum(w * x) / jnp.maximum(w.sum(), 1.0)
-
-
-def critic_loss(critic_params, state: AgentState, tr, key):
-    cfg = state.config
-    _, actor, critic = build_networks(cfg, state.spec)
-    next_action, next_log_prob = _sample_action(actor, state.actor, tr["next_x"], key)
-    tq1, tq2 = critic.apply(state.target_critic, tr["next_z"], next_action)
-    target_v = jnp.minimum(tq1, tq2) - jnp.exp(state.log_alpha) * next_log_prob
-    target = jax.lax.stop_gradient(tr["reward"] + cfg.gamma * tr["discount"] * target_v)
-    q1, q2 = critic.apply(critic_params, tr["z"], tr["action"])
-    loss = _wmean(0.5 * ((q1 - target) ** 2 + (q2 - target) ** 2), tr["weight"])
-    return loss, dict(critic_loss=loss, q_mean=_wmean(q1, tr["weight"]))
-
-
-def actor_loss(actor_params, state: AgentState, tr, key):
-    _, actor, critic = build_networks(state.config, state.spec)
-    action, log_prob = _sample_action(actor, actor_params, tr["x"], key)
-    q1, q2 = critic.apply(state.critic, tr["z"], action)
-    loss = _wmean(jnp.exp(state.log_alpha) * log_prob - jnp.minimum(q1, q2), tr["weight"])
-    return loss, dict(actor_loss=loss, entropy=-_wmean(log_prob, tr["weight"]))
-
-
-def alpha_loss(log_alpha, state: AgentState, entropy):
-    target = -state.config.target_entropy_scale * state.spec.action_size
-    # Gradient raises alpha when entropy is below target, lowers it when above.
-    return log_alpha * jax.lax.stop_gradient(entropy - target)
-
-
 def _actor_critic_step(state: AgentState, batch, key):
     cfg = state.config
+    _, actor, critic = build_networks(cfg, state.spec)
+    actor_tx, critic_tx, alpha_tx = _ac_optimizers(cfg)
     k_latent, k_critic, k_actor = jax.random.split(key, 3)
-    tr = _ac_inputs(state, batch, k_latent)
+    inputs = _ac_inputs(state, batch, k_latent)
+    tr = dict(obs=inputs["z"], next_obs=inputs["next_z"], policy_obs=inputs["x"], next_policy_obs=inputs["next_x"],
+              action=inputs["action"], reward=inputs["reward"], discount=cfg.gamma * inputs["discount"],
+              weight=inputs["weight"])
     # All three gradients at the pre-update parameters, as in the paper's implementation.
-    c_grads, metrics = jax.grad(critic_loss, has_aux=True)(state.critic, state, tr, k_critic)
-    a_grads, a_metrics = jax.grad(actor_loss, has_aux=True)(state.actor, state, tr, k_actor)
-    alpha_grad = jax.grad(alpha_loss)(state.log_alpha, state, a_metrics["entropy"])
-    updates, critic_opt = optimizer(cfg, cfg.critic_lr).update(c_grads, state.critic_opt, state.critic)
-    critic = optax.apply_updates(state.critic, updates)
-    updates, actor_opt = optimizer(cfg, cfg.actor_lr).update(a_grads, state.actor_opt, state.actor)
-    actor = optax.apply_updates(state.actor, updates)
-    updates, alpha_opt = optimizer(cfg, cfg.alpha_lr).update(alpha_grad, state.alpha_opt, state.log_alpha)
-    log_alpha = optax.apply_updates(state.log_alpha, updates)
-    state = state.replace(
-        critic=critic, critic_opt=critic_opt, target_critic=optax.incremental_update(critic, state.target_critic, cfg.tau),
-        actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt, step=state.step + 1)
-    metrics.update(a_metrics, alpha=jnp.exp(log_alpha))
+    critic_stepped, metrics = ac.critic_step(state, actor, critic, critic_tx, tr, k_critic, cfg.tau, scale=0.5)
+    state, a_metrics = ac.actor_step(state, actor, critic, actor_tx, alpha_tx, tr, k_actor)
+    state = state.replace(critic=critic_stepped.critic, critic_opt=critic_stepped.critic_opt,
+                          target_critic=critic_stepped.target_critic, step=state.step + 1)
+    metrics.update(a_metrics, alpha=jnp.exp(state.log_alpha))
     return state, metrics
 
 
@@ -582,3 +518,8 @@ def update(state: AgentState, batch, key):
     state = state.replace(model=modelled.model, model_opt=modelled.model_opt, model_step=modelled.model_step)
     metrics.update(ac_metrics)
     return state, metrics
+
+
+AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+              batch_size=batch_size, init_carry=init_carry, observe=observe, pretrain_steps=pretrain_steps,
+              pretrain_update=pretrain_update, crosses_episodes=crosses_episodes)

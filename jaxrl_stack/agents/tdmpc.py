@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from jaxrl_stack.agents import Agent
 from jaxrl_stack.networks import MLP, SimNorm, ensemble
 
 
@@ -233,12 +234,8 @@ def batch_size(config: Config) -> int:
 
 
 def pretrain_steps(config: Config) -> int:
-    """The loop runs pretrain_update this many times once, when warm-up ends (v1's seed-phase burst)."""
+    """The loop runs `update` this many times once, when warm-up ends (v1's seed-phase burst)."""
     return config.seed_updates
-
-
-def pretrain_update(state, batch, key):
-    return update(state, batch, key)
 
 
 def init_carry(state: AgentState, num_envs: int) -> ActorCarry:
@@ -447,3 +444,8 @@ def update(state: AgentState, batch, key):
     target = jax.tree.map(lambda t, p: jnp.where(do_ema, t + c.tau * (p - t), t), state.target, world_params)
     metrics.update(pi_loss=pi_loss, std_floor=_std_floor(c, state.step))
     return state.replace(policy=policy_params, policy_opt=policy_opt, target=target, step=state.step + 1), metrics
+
+
+AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+              batch_size=batch_size, init_carry=init_carry, observe=observe, pretrain_steps=pretrain_steps,
+              pretrain_update=update)  # seed updates are ordinary updates
