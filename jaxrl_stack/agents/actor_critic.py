@@ -96,14 +96,10 @@ def wmean(x, w):
     return jnp.sum(w * x) / jnp.maximum(w.sum(), 1.0)
 
 
-def _policy_obs(tr, name: str):
-    return tr.get("policy_" + name, tr[name])
-
-
 def critic_loss(critic_params, state, actor: Actor, critic: TwinCritic, tr, key, scale: float = 1.0):
     """scale * the weighted mean of both critics' squared TD errors against the soft target
     reward + discount * (min target-Q(s', a') - alpha log pi(a' | s')), a' drawn from the actor."""
-    next_action, next_log_prob = sample_action(actor, state.actor, _policy_obs(tr, "next_obs"), key)
+    next_action, next_log_prob = sample_action(actor, state.actor, tr.get("next_policy_obs", tr["next_obs"]), key)
     tq1, tq2 = critic.apply(state.target_critic, tr["next_obs"], next_action)
     target_v = jnp.minimum(tq1, tq2) - jnp.exp(state.log_alpha) * next_log_prob
     target = jax.lax.stop_gradient(tr["reward"] + tr["discount"] * target_v)
@@ -114,7 +110,7 @@ def critic_loss(critic_params, state, actor: Actor, critic: TwinCritic, tr, key,
 
 def actor_loss(actor_params, state, actor: Actor, critic: TwinCritic, tr, key):
     """alpha log pi(a | s) - min Q(s, a) for a reparameterised a, weighted; also the policy's entropy."""
-    action, log_prob = sample_action(actor, actor_params, _policy_obs(tr, "obs"), key)
+    action, log_prob = sample_action(actor, actor_params, tr.get("policy_obs", tr["obs"]), key)
     q1, q2 = critic.apply(state.critic, tr["obs"], action)
     loss = wmean(jnp.exp(state.log_alpha) * log_prob - jnp.minimum(q1, q2), tr["weight"])
     return loss, dict(actor_loss=loss, entropy=-wmean(log_prob, tr["weight"]))
