@@ -269,7 +269,7 @@ def _list(args):
     if args.agent is None and args.env is None and not args.train:
         print("agents:")
         for name in agents.names():
-            print(f"  {name:24s} {_first_line(agents.get(name).__doc__)}")
+            print(f"  {name:24s} {_first_line(agents.get(name).doc)}")
         print("envs:")
         for name in envs.names():
             try:
@@ -281,7 +281,7 @@ def _list(args):
         return 0
     if args.agent is not None:
         module = agents.get(args.agent)
-        _print_options(f"agent {args.agent} (--agent.NAME VALUE): {_first_line(module.__doc__)}", "agent",
+        _print_options(f"agent {args.agent} (--agent.NAME VALUE): {_first_line(module.doc)}", "agent",
                        {f.name: getattr(module.Config(), f.name) for f in dataclasses.fields(module.Config)},
                        field_docs(module.Config))
     if args.env is not None:

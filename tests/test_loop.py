@@ -338,7 +338,7 @@ def test_every_registered_agent_is_an_agent_record_and_the_loop_takes_only_those
 
     for name in agents.names():
         agent = agents.get(name)
-        assert isinstance(agent, agents.Agent), name
+        assert isinstance(agent, agents.Agent) and agent.doc.strip(), name
         config = agent.Config()
         assert agent.sequence_length(config) >= 1 and agent.batch_size(config) >= 1, name
         assert isinstance(agent.crosses_episodes(config), bool), name

@@ -3,6 +3,8 @@
 An agent is one module of pure functions that ends with `AGENT = Agent(...)`, the record the loop
 reads; `get(name)` returns it. Its fields:
 
+    doc                                      what the agent is, summary line first (`jaxrl-stack list` prints it);
+                                             the module's docstring
     Config                                   frozen dataclass, one docstring line per field
     init(key, spec, config)                  -> AgentState  (config and spec kept as static fields)
         raises a one-line ValueError for a spec it cannot use (e.g. pixels for a state agent):
@@ -56,6 +58,7 @@ def within_episodes(config) -> bool:
 class Agent:
     """One agent's configuration class and functions (see the module docstring for each field)."""
 
+    doc: str
     Config: type
     init: Callable
     act: Callable

@@ -45,5 +45,5 @@ def update(state, batch, key):
     return state.replace(step=state.step + 1), {}
 
 
-AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
               batch_size=batch_size)

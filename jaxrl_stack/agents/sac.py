@@ -206,5 +206,5 @@ def update(state: AgentState, batch, key):
     return state.replace(step=state.step + 1), metrics
 
 
-AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
               batch_size=batch_size)

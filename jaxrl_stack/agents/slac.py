@@ -520,6 +520,6 @@ def update(state: AgentState, batch, key):
     return state, metrics
 
 
-AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
               batch_size=batch_size, init_carry=init_carry, observe=observe, pretrain_steps=pretrain_steps,
               pretrain_update=pretrain_update, crosses_episodes=crosses_episodes)

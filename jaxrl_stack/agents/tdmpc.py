@@ -446,6 +446,6 @@ def update(state: AgentState, batch, key):
     return state.replace(policy=policy_params, policy_opt=policy_opt, target=target, step=state.step + 1), metrics
 
 
-AGENT = Agent(Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
               batch_size=batch_size, init_carry=init_carry, observe=observe, pretrain_steps=pretrain_steps,
               pretrain_update=update)  # seed updates are ordinary updates
