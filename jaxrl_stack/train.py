@@ -44,7 +44,11 @@ def build(run: RunConfig):
     module = agents.get(run.agent)
     spec = env_spec(run.env, **run.env_options)  # traced once per (env, options), shared with resolve's checks
     check_replay(run.train, module, run.agent_config, spec.action_repeat)
-    program = loop.build(env, module, run.agent_config, run.train, spec=spec, demo_act=demo_policy(run, spec))
+    # Evaluation runs on the true task: training-only options (a curriculum of starts) back at their defaults.
+    eval_opts = envs.eval_options(run.env, run.env_options)
+    eval_env = None if eval_opts == run.env_options else envs.make(run.env, **eval_opts)
+    program = loop.build(env, module, run.agent_config, run.train, spec=spec, eval_env=eval_env,
+                         demo_act=demo_policy(run, spec))
     return env, module, spec, program
 
 
