@@ -75,20 +75,39 @@ class AgentState:
     spec: Any = struct.field(pytree_node=False)
 
 
-def _nets(config: Config, action_size: int):
-    actor = ac.Actor(tuple(config.hidden), action_size, config.log_std_min, config.log_std_max)
-    critic = ac.TwinCritic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm)
-    return actor, critic
+def networks(config: Config, action_size: int):
+    """(actor, critic) modules: the MLP actor on the state, and the twin critics (critic_hidden,
+    critic_layer_norm) on concat(state, action)."""
+    return actor_network(config, action_size), critic_network(config)
 
 
-def _optimizer(config: Config):
+def actor_network(config: Config, action_size: int) -> ac.Actor:
+    """The actor's tanh-Gaussian MLP head (hidden widths, log-std bounds)."""
+    return ac.Actor(tuple(config.hidden), action_size, config.log_std_min, config.log_std_max)
+
+
+def critic_network(config: Config) -> ac.TwinCritic:
+    """The twin critics of this config; an agent whose critics see the state reuses them."""
+    return ac.TwinCritic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm)
+
+
+def optimizer(config: Config):
+    """The one optimiser (Adam at lr, optional norm clip) of the actor, the critics and the temperature."""
     return ac.adam(config.lr, config.max_grad_norm)
 
 
-def _flat_obs(obs):
+def state_obs(obs):
+    """The float32 state vector of an observation: obs itself, or obs["state"] of a dict observation."""
     if isinstance(obs, dict):
         return obs["state"].astype(jnp.float32)
     return obs.astype(jnp.float32)
+
+
+def init_stats(config: Config, obs_dim: int):
+    """Running statistics of a fresh agent: mean 0, variance 1 with obs_norm (until the first update), else None."""
+    if not config.obs_norm:
+        return None
+    return dict(count=jnp.zeros((), jnp.float32), mean=jnp.zeros(obs_dim), var=jnp.ones(obs_dim))
 
 
 NORM_EPS = 1e-4  # variance floor: features that barely move (to 1e-2 std) are not blown up
@@ -120,16 +139,14 @@ def init(key, spec, config: Config) -> AgentState:
     if spec.has_pixels:
         raise ValueError("sac works on state observations; use a state env (e.g. 'stack', not 'stack_pixels')")
     obs_dim = spec.obs["state"].shape[-1] if isinstance(spec.obs, dict) else spec.obs.shape[-1]
-    actor, critic = _nets(config, spec.action_size)
+    actor, critic = networks(config, spec.action_size)
     k_actor, k_critic = jax.random.split(key)
     obs = jnp.zeros((1, obs_dim))
-    tx = _optimizer(config)
-    stats = None
-    if config.obs_norm:  # until the first update: mean 0, variance 1
-        stats = dict(count=jnp.zeros((), jnp.float32), mean=jnp.zeros(obs_dim), var=jnp.ones(obs_dim))
+    tx = optimizer(config)
     fields = ac.init(k_actor, k_critic, actor, critic, obs, obs, jnp.zeros((1, spec.action_size)), config.init_alpha,
                      tx, tx, tx)
-    return AgentState(**fields, step=jnp.zeros((), jnp.int32), obs_stats=stats, config=config, spec=spec)
+    return AgentState(**fields, step=jnp.zeros((), jnp.int32), obs_stats=init_stats(config, obs_dim), config=config,
+                      spec=spec)
 
 
 def sequence_length(config: Config) -> int:
@@ -141,8 +158,8 @@ def batch_size(config: Config) -> int:
 
 
 def act(state: AgentState, carry, obs, first, key, explore: bool):
-    actor, _ = _nets(state.config, state.spec.action_size)
-    obs = normalize(state.obs_stats, _flat_obs(obs))
+    actor = actor_network(state.config, state.spec.action_size)
+    obs = normalize(state.obs_stats, state_obs(obs))
     if explore:
         action, _ = ac.sample_action(actor, state.actor, obs, key)
     else:
@@ -162,31 +179,46 @@ def transitions(batch, gamma: float):
     mask = batch["mask"][1:]  # [n, B]
     n = mask.shape[0]
     powers = gamma ** jnp.arange(n, dtype=jnp.float32)[:, None]
-    last = jnp.maximum(jnp.sum(mask, 0).astype(jnp.int32), 1)  # m: [B]
-    next_obs = jnp.take_along_axis(obs, last[None, :, None], 0)[0]
-    terminal = jnp.take_along_axis(batch["terminal"], last[None], 0)[0]
+    last = bootstrap_row(batch["mask"])  # m: [B]
     return dict(
-        obs=_flat_obs(obs[0]),
-        next_obs=_flat_obs(next_obs),
+        obs=state_obs(obs[0]),
+        next_obs=state_obs(at_row(obs, last)),
         action=batch["action"][0],
         reward=jnp.sum(powers * mask * batch["reward"][1:], 0),
-        discount=gamma ** last.astype(jnp.float32) * (1.0 - terminal),
+        discount=gamma ** last.astype(jnp.float32) * (1.0 - at_row(batch["terminal"], last)),
         weight=mask[0],
     )
 
 
+def bootstrap_row(mask):
+    """The row m [B] that an n-step target bootstraps from: the last row of sequences mask [n + 1, B]
+    still in the episode of row 0 (at least 1)."""
+    return jnp.maximum(jnp.sum(mask[1:], 0).astype(jnp.int32), 1)
+
+
+def at_row(x, rows):
+    """x [L, B, ...] at row rows[b] of each column b: [B, ...]."""
+    return x[rows, jnp.arange(x.shape[1])]
+
+
 def critic_loss(critic_params, state: AgentState, tr, key):
     """The twin critics' TD loss on n-step transitions (`transitions`), as `update` takes it."""
-    return ac.critic_loss(critic_params, state, *_nets(state.config, state.spec.action_size), tr, key)
+    return ac.critic_loss(critic_params, state, *networks(state.config, state.spec.action_size), tr, key)
 
 
 def update(state: AgentState, batch, key):
     """One critic step, then (every actor_update_every updates) one actor and temperature step on the
     critics just updated."""
+    actor, critic = networks(state.config, state.spec.action_size)
+    return update_on(state, transitions(batch, state.config.gamma), key, actor, critic)
+
+
+def update_on(state: AgentState, tr, key, actor, critic):
+    """`update` on transitions tr (`transitions`' fields) with these networks. tr may add policy_obs and
+    next_policy_obs, what an actor that does not see the state sees (actor_critic's fields); the
+    observation statistics and the critics see tr["obs"] and tr["next_obs"]."""
     cfg = state.config
-    tx = _optimizer(cfg)
-    actor, critic = _nets(cfg, state.spec.action_size)
-    tr = transitions(batch, cfg.gamma)
+    tx = optimizer(cfg)
     stats = update_stats(state.obs_stats, tr["obs"], tr["weight"])
     tr = dict(tr, obs=normalize(stats, tr["obs"]), next_obs=normalize(stats, tr["next_obs"]))
     state = state.replace(obs_stats=stats)
