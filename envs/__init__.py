@@ -27,6 +27,7 @@ _REGISTRY = {
     "finger_spin": "envs.locomotion:FACTORIES.finger_spin",
     "reacher_easy": "envs.locomotion:FACTORIES.reacher_easy",
     "toy_point": "envs.toy:make",
+    "toy_point_pixels": "envs.toy:make_pixels",
     "stack": "envs.stack:make",
     "stack_pixels": "envs.pixels:FACTORIES.stack_pixels",
     "cartpole_swingup_pixels": "envs.pixels:FACTORIES.cartpole_swingup_pixels",

@@ -226,6 +226,59 @@ class AutoReset(Wrapper):
         return jax.vmap(self._mark)(nxt, states, was_done)
 
 
+class ImageObs(Wrapper):
+    """Replaces the observation with `render(state.data)` (and optionally the state vector beside it).
+
+    The base of the pixel wrappers: a subclass gives `render` (un-batched data -> uint8 [H, W, C]) and
+    `pixels_shape`. The inner env's own observation is kept in info["state_obs"] and restored before
+    each inner step.
+    """
+
+    def __init__(self, env, include_state: bool = False):
+        super().__init__(env)
+        self.include_state = include_state
+
+    def render(self, data):
+        raise NotImplementedError
+
+    @property
+    def pixels_shape(self) -> tuple:
+        raise NotImplementedError
+
+    def _observe(self, state):
+        obs = {"pixels": self.render(state.data)}
+        if self.include_state:
+            obs["state"] = _flat(state.obs)
+        return state.replace(obs=obs, info=dict(state.info, state_obs=state.obs))
+
+    def reset(self, key):
+        return self._observe(self.env.reset(key))
+
+    @staticmethod
+    def _inner(state):
+        """The inner env's own state: its observation back in place (batched or not)."""
+        info = dict(state.info)
+        return state.replace(obs=info.pop("state_obs"), info=info)
+
+    def step(self, state, action):
+        return self._observe(self.env.step(self._inner(state), action))
+
+    def step_batch(self, states, actions):
+        return jax.vmap(self._observe)(self.env.step_batch(self._inner(states), actions))
+
+    @property
+    def observation_size(self):
+        size = {"pixels": self.pixels_shape}
+        if self.include_state:
+            inner = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
+            size["state"] = (sum(int(x.size) for x in jax.tree.leaves(inner)),)
+        return size
+
+
+def _flat(obs):
+    return jnp.concatenate([jnp.ravel(x).astype(jnp.float32) for x in jax.tree.leaves(obs)])
+
+
 def batch_step(env):
     """`step` over a leading env axis: the env's own `step_batch` where it has one, else `jax.vmap`.
 

@@ -54,7 +54,7 @@ OPTION_DOCS = {
 }
 
 
-class Pixels(core.Wrapper):
+class Pixels(core.ImageObs):
     """Replaces the observation with rendered pixels (and optionally the state vector).
 
     `cameras`: camera names or ids; `layout`: "single", "side_by_side" or
@@ -64,7 +64,7 @@ class Pixels(core.Wrapper):
 
     def __init__(self, env, cameras, size: int, layout: str = "single", include_state: bool = False,
                  pool: bool = True, renderer: Renderer | None = None, supersample: int = 1):
-        super().__init__(env)
+        super().__init__(env, include_state)
         self.renderer = renderer or Renderer(env.unwrapped.mj_model)
         # Camera poses are recomputed before rendering: an env's reset may run only
         # mjx.kinematics, which leaves data.cam_xpos / cam_xmat at zero.
@@ -72,7 +72,6 @@ class Pixels(core.Wrapper):
         self.cameras = tuple(self.renderer.camera_id(c) for c in cameras)
         self.size = size
         self.layout = layout
-        self.include_state = include_state
         self.pool = pool
         self.supersample = supersample
 
@@ -92,35 +91,10 @@ class Pixels(core.Wrapper):
             return _mean_pool(jnp.concatenate(frames, axis=1), k, n * k)
         return _mean_pool(frames[0], k, k)
 
-    def _observe(self, state):
-        obs = {"pixels": self.render(state.data)}
-        if self.include_state:
-            obs["state"] = _flat(state.obs)
-        return state.replace(obs=obs, info=dict(state.info, state_obs=state.obs))
-
-    def reset(self, key):
-        return self._observe(self.env.reset(key))
-
-    @staticmethod
-    def _inner(state):
-        """The inner env's own state: its observation back in place (batched or not)."""
-        info = dict(state.info)
-        return state.replace(obs=info.pop("state_obs"), info=info)
-
-    def step(self, state, action):
-        return self._observe(self.env.step(self._inner(state), action))
-
-    def step_batch(self, states, actions):
-        return jax.vmap(self._observe)(self.env.step_batch(self._inner(states), actions))
-
     @property
-    def observation_size(self):
+    def pixels_shape(self) -> tuple:
         channels = 3 * len(self.cameras) if self.layout == "channels" else 3
-        size = {"pixels": (self.size, self.size, channels)}
-        if self.include_state:
-            inner = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
-            size["state"] = (sum(int(x.size) for x in jax.tree.leaves(inner)),)
-        return size
+        return (self.size, self.size, channels)
 
 
 def _mean_pool(image, rows: int, cols: int):
@@ -130,10 +104,6 @@ def _mean_pool(image, rows: int, cols: int):
     h, w, c = image.shape
     blocks = image.astype(jnp.float32).reshape(h // rows, rows, w // cols, cols, c)
     return jnp.round(blocks.mean(axis=(1, 3))).astype(jnp.uint8)
-
-
-def _flat(obs):
-    return jnp.concatenate([jnp.ravel(x).astype(jnp.float32) for x in jax.tree.leaves(obs)])
 
 
 def _check(size: int, view: str | None = None, views=STACK_VIEWS, supersample: int = 1):
