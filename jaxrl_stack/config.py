@@ -245,17 +245,30 @@ def check_env(env: str, env_options: dict, agent: str, agent_config, demo_envs: 
 
     spec = env_spec(env, **env_options)
     module = agents.get(agent)
+    check_state(module, spec, env, env_options, f"agent {agent!r}")
     try:
         jax.eval_shape(lambda key: module.init(key, spec, agent_config), jax.random.PRNGKey(0))
     except ValueError as e:
         raise ConfigError(f"agent {agent!r} on env {env!r}: {e}") from None
     if demo_envs:  # the demonstration envs act with the scripted oracle, which must know this env
         oracle = agents.get("oracle")
+        check_state(oracle, spec, env, env_options, f"train.demo_envs={demo_envs} (the scripted oracle)")
         try:
             jax.eval_shape(lambda key: oracle.init(key, spec, oracle.Config()), jax.random.PRNGKey(0))
         except ValueError as e:
             raise ConfigError(f"train.demo_envs={demo_envs} needs the env's scripted oracle: {e}") from None
     return spec
+
+
+def check_state(module, spec, env: str, env_options: dict, who: str):
+    """A one-line ConfigError when an agent that needs_state gets a dict observation without "state",
+    naming env.include_state where the env has that option."""
+    if not module.needs_state or not isinstance(spec.obs, dict) or "state" in spec.obs:
+        return
+    if "include_state" in env_options:
+        raise ConfigError(f"{who} needs obs['state'], which env {env!r} gives only with "
+                          f"env.include_state=true; set --env.include_state true")
+    raise ConfigError(f"{who} needs obs['state'], which env {env!r} does not give; use an env that observes it")
 
 
 def from_json(cfg: dict) -> RunConfig:

@@ -29,6 +29,9 @@ Optional, with the default that an agent without the feature needs:
     crosses_episodes(config) -> bool: True to get replay sequences that may run on into the next
         episode (replay.sample's cross_episodes; the agent then reads "first" to handle the start).
         Default: False.
+    needs_state: bool: the agent reads obs["state"] of a dict observation (a flat observation is the
+        state itself), so config.resolve refuses, in one line naming the env option that adds it, a
+        pixel env that gives none. Default: False.
 
 A new agent is one module plus one line in `_REGISTRY`.
 """
@@ -70,6 +73,7 @@ class Agent:
     pretrain_steps: Callable = no_pretraining
     pretrain_update: Callable | None = None
     crosses_episodes: Callable = within_episodes
+    needs_state: bool = False
 
     def __post_init__(self):
         if self.pretrain_steps is not no_pretraining and self.pretrain_update is None:
@@ -78,6 +82,7 @@ class Agent:
 
 _REGISTRY = {
     "sac": "jaxrl_stack.agents.sac",
+    "sac_asym": "jaxrl_stack.agents.sac_asym",
     "tdmpc": "jaxrl_stack.agents.tdmpc",
     "slac": "jaxrl_stack.agents.slac",
     "oracle": "jaxrl_stack.agents.oracle",

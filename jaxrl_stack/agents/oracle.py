@@ -52,4 +52,4 @@ def act(state, carry, obs, first, key, explore):
 
 
 # Learning, state and replay sizes are the random agent's: neither learns.
-AGENT = dataclasses.replace(random_agent.AGENT, doc=__doc__, Config=Config, init=init, act=act)
+AGENT = dataclasses.replace(random_agent.AGENT, doc=__doc__, Config=Config, init=init, act=act, needs_state=True)
