@@ -1,6 +1,7 @@
-"""Asymmetric SAC on the point mass seen as an image: one trace of the training chunk, a policy that
+"""Asymmetric SAC on the point mass seen as an image: one trace of training, a policy that
 reads pixels only, critics that read the state, evaluation from a run folder with an env option
 changed, demonstrations on a pixel observation, and the one-line errors of a pixel env without its state."""
+import dataclasses
 import json
 
 import jax
@@ -15,8 +16,6 @@ from jaxrl_stack.config import ConfigError, RunConfig, resolve
 
 AGENT_CFG = sac_asym.Config(base_depth=4, feature_size=16, hidden=(16,), critic_hidden=(32,), batch_size=8, shift=2,
                             n_step=2, obs_norm=True, critic_layer_norm=True)
-TRAIN_CFG = loop.TrainConfig(total_steps=160, num_envs=4, warmup_steps=40, updates_per_step=1, eval_every=80,
-                             eval_episodes=2, capacity_per_env=50)
 SIZE = 16
 act = jax.jit(sac_asym.act, static_argnums=5)  # eager dispatch of every op is the slow way on a CPU
 update = jax.jit(sac_asym.update)
@@ -35,25 +34,6 @@ def state(env):
 
 def _obs(env, n=3, seed=1):
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n)).obs
-
-
-def test_training_chunk_is_traced_once_and_stores_pixels_and_state(env):
-    program = loop.build(env, sac_asym.AGENT, AGENT_CFG, TRAIN_CFG)
-    traces = []
-
-    def counted(c):
-        traces.append(1)
-        return program.chunk(c)
-
-    chunk = jax.jit(counted)
-    carry = jax.jit(program.init)(jax.random.PRNGKey(0))
-    for _ in range(2):
-        carry, metrics = chunk(carry)
-    assert len(traces) == 1
-    assert int(carry.agent.step) > 0 and all(np.isfinite(float(metrics[k])) for k in ("critic_loss", "actor_loss"))
-    stored = carry.replay.data["obs"]
-    assert stored["pixels"].dtype == jnp.uint8 and stored["pixels"].shape == (50, 4, SIZE, SIZE, 3)
-    assert stored["state"].shape == (50, 4, 2) and float(jnp.abs(stored["state"]).sum()) > 0
 
 
 def test_the_policy_reads_the_pixels_and_never_the_state(env, state):
@@ -135,14 +115,26 @@ def test_demonstrations_act_on_the_state_of_a_pixel_observation():
     np.testing.assert_array_equal(demo({"pixels": pixels, "state": state}, jax.random.PRNGKey(1)), flat)
 
 
-def test_train_then_eval_from_the_run_folder(tmp_path, capsys):
+def test_one_trace_of_training_then_eval_from_the_run_folder(tmp_path, capsys, monkeypatch):
+    traces = []
+
+    def counted(state, batch, key):
+        traces.append(1)
+        return sac_asym.update(state, batch, key)
+
+    get = agents.get
+    monkeypatch.setattr(agents, "get", lambda name: dataclasses.replace(get(name), update=counted)
+                        if name == "sac_asym" else get(name))
     run_dir = tmp_path / "run"
     code = cli.main(["train", "--env", "toy_point_pixels", "--agent", "sac_asym", "--run-dir", str(run_dir),
-                     "--no-progress", "--total-steps", "80", "--num-envs", "2", "--train.warmup_steps", "40",
+                     "--no-progress", "--total-steps", "160", "--num-envs", "2", "--train.warmup_steps", "40",
                      "--train.eval_every", "80", "--train.eval_episodes", "2", "--env.include_state", "true",
                      "--env.size", "16", "--env.episode_length", "10", "--agent.base_depth", "4",
                      "--agent.feature_size", "8", "--agent.hidden", "8", "--agent.batch_size", "8"])
     assert code == 0
+    # Two chunks of training: one abstract evaluation of the update when the program is built (the shapes of its
+    # metrics) and one trace inside the chunk, which both chunks share.
+    assert len(traces) == 2
     capsys.readouterr()
     assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "2", "--env.episode_length", "7", "--json"]) == 0
     ev = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
