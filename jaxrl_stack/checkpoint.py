@@ -17,7 +17,6 @@ import zipfile
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
@@ -104,7 +103,8 @@ def state_info(path, config: str) -> tuple[int, float]:
 
 def load_state(path, template, config: str, warn=print):
     """Restores a carry saved by `save_state` into the structure of `template` (arrays or
-    jax.ShapeDtypeStruct); returns (carry, env_steps, wall_time). Refuses, with a one-line ConfigError,
+    jax.ShapeDtypeStruct); returns (carry of numpy arrays, env_steps, wall_time), for `Runner.place` to put on
+    the devices. Refuses, with a one-line ConfigError,
     a damaged or truncated file, one of another run (`config` is this run's `config_hash`), or one
     whose arrays do not fit the template."""
     path = Path(path)
@@ -131,5 +131,5 @@ def load_state(path, template, config: str, warn=print):
             raise ConfigError(f"{path}: array {i} has shape {x.shape}, this run's state needs {ref.shape}")
         if x.dtype != ref.dtype:
             x = x.view(ref.dtype)  # e.g. bfloat16, stored as raw 2-byte values
-        restored.append(jnp.asarray(x))
+        restored.append(x)
     return jax.tree.unflatten(treedef, restored), steps, wall

@@ -6,6 +6,7 @@
     jaxrl-stack train --resume runs/x        # continue a stopped, killed or interrupted run
     jaxrl-stack train ... --time-limit 3600  # stop within the hour, resumable
     jaxrl-stack train ... --log tensorboard  # also TensorBoard event files (or wandb)
+    jaxrl-stack train ... --devices all      # split the envs and batches over every local device
     jaxrl-stack eval --run-dir runs/x [--episodes 50] [--env.triplet 3] [--json] [--video]
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
@@ -73,6 +74,11 @@ def _parser():
                             f"always save it; --train.save_state true also saves after evaluations")
         s.add_argument("--log", default="csv", metavar="LOGGERS",
                        help="where metrics go besides metrics.csv: tensorboard, wandb (comma-separated)")
+        split = "its seeds" if name == "sweep" else "the env batch, the replay and the update batch"
+        s.add_argument("--devices", default="1", metavar="N",
+                       help=f"local devices to split {split} over: a count or 'all' (default 1); with "
+                            f"JAXRL_COORDINATOR, JAXRL_NUM_PROCESSES and JAXRL_PROCESS_ID set, N on each host "
+                            f"(see jaxrl_stack/sharding.py)")
         _add_compile_cache(s)
         if name == "sweep":
             s.add_argument("--seeds", type=int, required=True, help="number of seeds, run as one vmapped program")
@@ -137,7 +143,7 @@ def _resume(args, rest):
 
 
 def _train(args, rest):
-    from jaxrl_stack import loggers
+    from jaxrl_stack import loggers, sharding
     from jaxrl_stack import train as train_mod
 
     if args.time_limit is not None and not args.time_limit > 0:
@@ -145,6 +151,9 @@ def _train(args, rest):
     if not args.save_every >= 0:
         raise ConfigError(f"--save-every {args.save_every:g} must be >= 0 minutes (0: off)")
     loggers.parse(args.log)  # a missing package is a one-line error before anything is built
+    sharding.parse_devices(args.devices)
+    sharding.initialize()  # joins the other hosts, before anything touches a device
+    sharding.local_count(args.devices)
     if getattr(args, "resume", None):
         run, run_dir, seeds = _resume(args, rest)
         print(f"run folder: {run_dir}", file=sys.stderr)
@@ -167,7 +176,8 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
         stop_at = time.time() + args.time_limit if args.time_limit else None
         final = train_mod.train(run, run_dir, progress=not args.no_progress, seeds=seeds,
                                 log=lambda m: print(m, file=sys.stderr), resume=resume, stop_at=stop_at,
-                                overwrite=args.overwrite, save_every_minutes=args.save_every, log_to=args.log)
+                                overwrite=args.overwrite, save_every_minutes=args.save_every, log_to=args.log,
+                                devices=args.devices)
     except train_mod.TrainingError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -91,9 +91,12 @@ def _row(obs, action, env_state):
     return dict(obs=obs, action=action, reward=env_state.reward, terminal=terminal, first=env_state.info["first"])
 
 
-def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, demo_act=None) -> Program:
+def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, demo_act=None,
+          shard_batch=None) -> Program:
     """eval_env: the env that evaluation runs on (default `env`), e.g. without a training curriculum.
-    demo_act: (obs [N, ...], key) -> actions [N, A], the scripted policy of the first cfg.demo_envs envs."""
+    demo_act: (obs [N, ...], key) -> actions [N, A], the scripted policy of the first cfg.demo_envs envs.
+    shard_batch: (tree, axis) -> tree, constraining every leaf's `axis` (the env or batch axis) to be
+    split over devices (sharding.batch_constraint); None leaves placement to the compiler."""
     import envs as envs_pkg
 
     spec = spec or envs_pkg.spec(env)
@@ -121,6 +124,10 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     if cfg.demo_envs and demo_act is None:
         raise ValueError("train.demo_envs > 0 needs a scripted policy (demo_act)")
     is_demo = jnp.arange(n) < cfg.demo_envs  # [N]
+    constrain = shard_batch or (lambda tree, axis: tree)
+
+    def draw(replay, key):  # [L, B, ...], split on B over devices
+        return constrain(rb.sample(replay, key, batch, seq_len, cross), 1)
 
     def init(key):
         k_agent, k_env, k_carry = jax.random.split(key, 3)
@@ -137,8 +144,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         def body(i, state_metrics):
             state, acc = state_metrics
             k_sample, k_update = jax.random.split(jax.random.fold_in(key, i))
-            sample = rb.sample(replay, k_sample, batch, seq_len, cross)
-            state, m = agent.update(state, sample, k_update)
+            state, m = agent.update(state, draw(replay, k_sample), k_update)
             return state, jax.tree.map(lambda a, b: a + b / cfg.updates_per_step, acc, m)
 
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
@@ -165,8 +171,9 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         if cfg.demo_envs:
             action = jnp.where(is_demo[:, None], demo_act(env_state.obs, k_random), action)
         replay = rb.add(carry.replay, _row(env_state.obs, action, env_state))
-        env_state = step_env(env_state, action)
-        ep_ret = carry.episode_return * (1.0 - env_state.info["first"]) + env_state.reward
+        replay = replay.replace(data=constrain(replay.data, 1))  # [capacity_per_env, N, ...]
+        env_state, actor = constrain((step_env(env_state, action), actor), 0)
+        ep_ret = constrain(carry.episode_return * (1.0 - env_state.info["first"]) + env_state.reward, 0)
         finished = env_state.done
 
         ready = (~warm) & carry.pretrained & (replay.size >= seq_len)
@@ -233,8 +240,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
             def body(i, c):
                 state, acc = c
                 k_sample, k_update = jax.random.split(jax.random.fold_in(k, i))
-                sample = rb.sample(carry.replay, k_sample, batch, seq_len, cross)
-                state, m = agent.pretrain_update(state, sample, k_update)
+                state, m = agent.pretrain_update(state, draw(carry.replay, k_sample), k_update)
                 return state, jax.tree.map(lambda a, b: a + b / steps, acc, m)
 
             shapes = jax.eval_shape(lambda: agent.pretrain_update(

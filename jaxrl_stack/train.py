@@ -7,6 +7,8 @@
     outcome = runner.run(carry, callbacks=[my_fn, loggers.TensorBoardLogger(d)])
 
 A seed sweep is `Runner(run, seeds=S)`: the same steps vmapped over a leading seed axis of the carry.
+`Runner(run, devices=D)` runs on D local devices (of every process, see jaxrl_stack.sharding): the env
+batch, the replay and the update batch split over them, or for a sweep its seeds.
 `train(run, run_dir)` adds the run folder: config.json, metrics.csv (per seed plus summary.csv for a
 sweep), returns.png, checkpoint/ (orbax), state.npz (the full state, for `--resume`), final.json.
 """
@@ -26,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from jaxrl_stack import agents, checkpoint, loggers, loop
+from jaxrl_stack import agents, checkpoint, loggers, loop, sharding
 from jaxrl_stack.config import ConfigError, RunConfig, check_replay, env_spec
 from jaxrl_stack.loggers import Callback, Evaluation, Outcome
 
@@ -38,8 +40,9 @@ class TrainingError(RuntimeError):
     """Training stopped on a bad value (NaN/inf) in the metrics."""
 
 
-def build(run: RunConfig):
-    """(env, agent module, env spec, loop.Program) of a run; raises ConfigError before compiling anything."""
+def build(run: RunConfig, shard_batch=None):
+    """(env, agent module, env spec, loop.Program) of a run; raises ConfigError before compiling anything.
+    shard_batch: loop.build's hook that splits the env and update batches over devices."""
     env = envs.make(run.env, **run.env_options)
     module = agents.get(run.agent)
     spec = env_spec(run.env, **run.env_options)  # traced once per (env, options), shared with resolve's checks
@@ -48,7 +51,7 @@ def build(run: RunConfig):
     eval_opts = envs.eval_options(run.env, run.env_options)
     eval_env = None if eval_opts == run.env_options else envs.make(run.env, **eval_opts)
     program = loop.build(env, module, run.agent_config, run.train, spec=spec, eval_env=eval_env,
-                         demo_act=demo_policy(run, spec))
+                         demo_act=demo_policy(run, spec), shard_batch=shard_batch)
     return env, module, spec, program
 
 
@@ -122,12 +125,18 @@ class Runner:
     side, `chunk` runs one chunk, `pretrain_due` / `pretrain` are the warm-up and pre-training
     schedule, `evaluate` runs the evaluation episodes, `advance` does all of that for one evaluation
     row, and `run` loops over the rows with callbacks. `seeds > 0` is a vmapped sweep of seeds
-    run.seed .. run.seed + seeds - 1, every step on a leading seed axis.
+    run.seed .. run.seed + seeds - 1, every step on a leading seed axis. `devices` ("all" or a count)
+    local devices of every process share the run: its env batch, replay and update batch, or for a
+    sweep its seeds, are split over them (`mesh`; None on one device of one process).
     """
 
-    def __init__(self, run: RunConfig, seeds: int = 0):
+    def __init__(self, run: RunConfig, seeds: int = 0, devices: int | str = 1):
         self.config, self.seeds = run, seeds
-        self.env, self.agent, self.spec, self.program = build(run)  # ConfigError before anything compiles
+        module = agents.get(run.agent)
+        self.mesh = sharding.mesh_for(devices, run.train.num_envs, module.batch_size(run.agent_config), seeds)
+        constraint = sharding.batch_constraint(self.mesh) if self.mesh is not None and not seeds else None
+        # ConfigError before anything compiles
+        self.env, self.agent, self.spec, self.program = build(run, constraint)
         p = self.program
         self.seed_list = [run.seed + i for i in range(seeds)] if seeds > 0 else None
         self.num_chunks = p.num_chunks
@@ -137,10 +146,18 @@ class Runner:
         self.columns = ["env_steps", "wall_time", "sps", "episode_return", *p.eval_names, "episodes", "updates",
                         *p.metric_names]
         over_seeds = jax.vmap if self.seed_list else (lambda f: f)
-        self._init = jax.jit(over_seeds(p.init))
-        self._chunk = jax.jit(over_seeds(p.chunk), donate_argnums=0)
-        self._evaluate = jax.jit(over_seeds(p.evaluate))
-        self._pretrain = jax.jit(over_seeds(p.pretrain), donate_argnums=0) if p.pretrain else None
+        self.shardings = None  # the carry's leaves' shardings, on a mesh
+        made, stepped, evaluated = {}, {}, {}  # jit's placement options of init, chunk/pretrain, evaluate
+        if self.mesh is not None:
+            abstract = jax.eval_shape(over_seeds(p.init), self.keys())
+            by_leaf = sharding.seed_shardings if seeds else sharding.carry_shardings
+            self.shardings, whole = by_leaf(abstract, self.mesh), sharding.replicated(self.mesh)
+            made, evaluated = dict(out_shardings=self.shardings), dict(out_shardings=whole)
+            stepped = dict(in_shardings=(self.shardings,), out_shardings=(self.shardings, whole))
+        self._init = jax.jit(over_seeds(p.init), **made)
+        self._chunk = jax.jit(over_seeds(p.chunk), donate_argnums=0, **stepped)
+        self._evaluate = jax.jit(over_seeds(p.evaluate), **evaluated)
+        self._pretrain = jax.jit(over_seeds(p.pretrain), donate_argnums=0, **stepped) if p.pretrain else None
         self.compiled = False
         self.outcome = None  # how the last `run` ended
 
@@ -159,6 +176,12 @@ class Runner:
     def abstract_carry(self):
         """The carry's shapes and dtypes (jax.ShapeDtypeStruct), without computing or compiling it."""
         return jax.eval_shape(self._init, self.keys())
+
+    def place(self, carry):
+        """A carry of host arrays (a restored state) on this runner's devices, each leaf sharded as `init`'s."""
+        if self.shardings is None:
+            return jax.tree.map(jnp.asarray, carry)
+        return sharding.place(carry, self.shardings)
 
     def eval_keys(self, start_chunk: int = 0):
         """The evaluation key(s) of chunk start_chunk + 1, start_chunk + 2, ...: one key, or one per seed."""
@@ -183,6 +206,13 @@ class Runner:
         self._pretrain = out.get("pretrain", self._pretrain)
         self.compiled = True
         return time.perf_counter() - start
+
+    def compiled_text(self) -> str:
+        """The compiled chunk's optimised HLO (after `compile`): where to see the collectives that XLA
+        inserted for the shardings."""
+        if not self.compiled:
+            raise RuntimeError("compiled_text needs the chunk compiled first (Runner.compile)")
+        return self._chunk.as_text()
 
     def chunk(self, carry):
         """One compiled chunk (steps_per_chunk vectorised env steps with their updates): (carry, metrics).
@@ -339,15 +369,19 @@ class StateSaver(Callback):
     """Saves the full training state to state.npz: every `every_s` seconds of wall clock (at the first
     evaluation after; 0: never), after every `every_evaluations`-th evaluation (0: never), and when the
     run stops early (a signal, the time limit or a callback). A finished run keeps its state.npz when
-    `keep` (train.save_state) and otherwise removes it: the run is done, and a pixel replay is large."""
+    `keep` (train.save_state) and otherwise removes it: the run is done, and a pixel replay is large.
+    Every process gathers the state from the devices; only a `write`r (process 0) writes it."""
 
-    def __init__(self, path: Path, config_hash: str, every_s: float, every_evaluations: int, keep: bool):
-        self.path, self.hash, self.every_s, self.every_evaluations, self.keep = (
-            Path(path), config_hash, every_s, every_evaluations, keep)
+    def __init__(self, path: Path, config_hash: str, every_s: float, every_evaluations: int, keep: bool,
+                 write: bool = True):
+        self.path, self.hash, self.every_s, self.every_evaluations, self.keep, self.write = (
+            Path(path), config_hash, every_s, every_evaluations, keep, write)
         self.saved_at, self.last = None, time.monotonic()
 
     def save(self, carry, env_steps, wall_time):
-        checkpoint.save_state(self.path, carry, env_steps, round(wall_time, 2), self.hash)
+        host = sharding.to_host(carry)
+        if self.write:
+            checkpoint.save_state(self.path, host, env_steps, round(wall_time, 2), self.hash)
         self.saved_at, self.last = env_steps, time.monotonic()
 
     def on_start(self, runner, env_steps):
@@ -362,25 +396,29 @@ class StateSaver(Callback):
     def on_end(self, runner, outcome):
         if outcome.status == "stopped" and outcome.carry is not None and self.saved_at != outcome.env_steps:
             self.save(outcome.carry, outcome.env_steps, outcome.last.wall_time if outcome.last else 0.0)
-        if outcome.status == "finished" and not self.keep:
+        if outcome.status == "finished" and not self.keep and self.write:
             self.path.unlink(missing_ok=True)
 
 
 class Checkpointer(Callback):
-    """The orbax checkpoint of the agent state (each seed's, for a sweep) when the run ends with a usable state."""
+    """The orbax checkpoint of the agent state (each seed's, for a sweep) when the run ends with a usable
+    state. Every process gathers the state from the devices; only a `write`r (process 0) writes it."""
 
-    def __init__(self, run_dir: Path, log=print):
-        self.run_dir, self.log = Path(run_dir), log
+    def __init__(self, run_dir: Path, log=print, write: bool = True):
+        self.run_dir, self.log, self.write = Path(run_dir), log, write
 
     def on_end(self, runner, outcome):
         if outcome.carry is None:
             return
         try:
+            agent = sharding.to_host(outcome.carry.agent)
+            if not self.write:
+                return
             if runner.seed_list:
                 for i, d in enumerate(loggers.seed_folders(self.run_dir, runner.seed_list)):
-                    checkpoint.save(d / "checkpoint", runner.agent_state(outcome.carry, i))
+                    checkpoint.save(d / "checkpoint", jax.tree.map(lambda x: x[i], agent))
             else:
-                checkpoint.save(self.run_dir / "checkpoint", runner.agent_state(outcome.carry))
+                checkpoint.save(self.run_dir / "checkpoint", agent)
         except Exception as e:  # a failed save must not hide the run's own outcome
             print(f"warning: checkpoint not saved: {e}", file=sys.stderr)
 
@@ -412,8 +450,9 @@ def _resume_hint(run_dir) -> str:
 
 def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bool = True, log=print,
           resume: bool = False, overwrite: bool = False, stop_at: float | None = None,
-          save_every_minutes: float = SAVE_EVERY_MINUTES, log_to=("csv",)) -> dict:
-    """Runs training into `run_dir`; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1.
+          save_every_minutes: float = SAVE_EVERY_MINUTES, log_to=("csv",), devices: int | str = 1) -> dict:
+    """Runs training into `run_dir`; `seeds > 0` runs a vmapped sweep of seeds run.seed .. run.seed + seeds - 1,
+    on `devices` local devices of every process (see `Runner`); only process 0 writes into `run_dir`.
 
     `callbacks` run after the run folder's own (metrics.csv and the loggers named in `log_to`: "tensorboard",
     "wandb"; the state saves; the orbax checkpoint; the progress bar), at each evaluation row and at
@@ -431,12 +470,13 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
     if save_every_minutes < 0:
         raise ConfigError(f"save every {save_every_minutes:g} minutes must be >= 0 (0: not by the clock)")
     folder_loggers = loggers.make(log_to, run_dir)  # a missing package is a one-line error, first
+    main = sharding.is_main()  # the one process that writes the run folder
     if resume and overwrite:
         raise ConfigError("--resume continues a run and --overwrite replaces it; give one of them")
     if not resume and not overwrite and holds_run(run_dir):
         raise ConfigError(f"{run_dir} already holds a run; continue it with --resume {run_dir}, replace it "
                           f"with --overwrite, or give another --run-dir")
-    runner = Runner(run, seeds)
+    runner = Runner(run, seeds, devices)
     state_path = run_dir / checkpoint.STATE_FILE
     cfg = dict(run.to_json(), seeds=seeds or None, action_repeat=runner.spec.action_repeat,
                episode_length=runner.spec.episode_length, steps_per_chunk=runner.program.steps_per_chunk,
@@ -459,25 +499,31 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
         env_steps, wall = checkpoint.state_info(state_path, checkpoint.config_hash(cfg))
         if env_steps >= runner.total_steps:
             raise ConfigError(f"the run in {run_dir} already finished ({env_steps} of {runner.total_steps} env steps)")
-    elif holds_run(run_dir):  # with overwrite, and once the new run's configuration has passed its checks
+    elif holds_run(run_dir) and main:  # with overwrite, and once the new run's configuration has passed its checks
         clear_run(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     config_hash = checkpoint.config_hash(cfg)
-    if not resume:
+    if main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    if main and not resume:
         with open(run_dir / "config.json", "w") as f:
             json.dump(cfg, f, indent=2)
 
     if resume:
-        carry, env_steps, wall = checkpoint.load_state(state_path, runner.abstract_carry(), config_hash, warn=log)
+        host, env_steps, wall = checkpoint.load_state(state_path, runner.abstract_carry(), config_hash, warn=log)
+        carry = runner.place(host)
         log(f"resuming {run_dir} at env step {env_steps}")
     else:
         carry = runner.init()
+    if runner.mesh is not None:
+        split = "seeds" if seeds else "envs and update batch"
+        log(f"{split} split over {runner.mesh.size} {jax.default_backend()} devices "
+            f"({jax.process_count()} process(es)), mesh axis {sharding.AXIS!r}")
     saver = StateSaver(state_path, config_hash, 60 * save_every_minutes, run.train.save_state_every
-                       if run.train.save_state else 0, keep=run.train.save_state)
-    own = [*folder_loggers, saver]
+                       if run.train.save_state else 0, keep=run.train.save_state, write=main)
+    own = [*(folder_loggers if main else []), saver]
     if run.train.checkpoint:
-        own.append(Checkpointer(run_dir, log))
-    if progress:
+        own.append(Checkpointer(run_dir, log, write=main))
+    if progress and main:
         own.append(loggers.ProgressBar())
     start = time.perf_counter() - wall
     try:
@@ -494,8 +540,9 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
         log(f"stopping at env step {outcome.env_steps} of {runner.total_steps}: {outcome.reason}; "
             f"{_resume_hint(run_dir)}")
         return dict(last, env_steps=outcome.env_steps, stopped=True, stop_reason=outcome.reason)
-    with open(run_dir / "final.json", "w") as f:
-        json.dump(dict(last, wall_time=time.perf_counter() - start), f, indent=2)
+    if main:
+        with open(run_dir / "final.json", "w") as f:
+            json.dump(dict(last, wall_time=time.perf_counter() - start), f, indent=2)
     return last
 
 
