@@ -1,0 +1,218 @@
+"""Data parallelism: runs split over 2 and 4 devices write the one-device run's rows, a sweep's seeds
+split over devices are the one-device sweep's, the split program holds the gradient all-reduce and is
+traced once, a sharded state resumes to the unbroken run's rows, a process other than 0 writes
+nothing, and bad device counts are one-line errors.
+
+The device count must be set before JAX starts, and the rest of the suite runs on one device, so the
+multi-device runs happen in one subprocess (this file run as a script) with
+XLA_FLAGS=--xla_force_host_platform_device_count=4; it writes its run folders and facts.json, which
+the tests read. A persistent compile cache lets a run whose programs are compiled already (a resumed
+run, another process's) load them instead, and the backend's optimisation level 0 compiles faster; both
+sides of every comparison are compiled alike.
+"""
+import contextlib
+import csv
+import dataclasses
+import io
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DEVICES = 4
+BASE = {"train.total_steps": 300, "train.num_envs": 4, "train.warmup_steps": 60, "train.eval_every": 100,
+        "train.eval_episodes": 2, "agent.batch_size": 16, "env.episode_length": 20, "train.checkpoint": False}
+AGENT = {"sac": {"agent.hidden": "16,16"},
+         "tdmpc": {"agent.horizon": 3, "agent.iterations": 2, "agent.num_samples": 16, "agent.num_elites": 4,
+                   "agent.mixture_coef": 0.25, "agent.latent_dim": 8, "agent.enc_dim": 16, "agent.mlp_dim": 16}}
+RUNS = {  # folder -> (agent, seed, devices, seeds of a sweep)
+    "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "tdmpc-1": ("tdmpc", 0, 1, 0),
+    "tdmpc-2": ("tdmpc", 0, 2, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2)}
+TIMING = ("wall_time", "sps")
+
+
+def overrides(agent: str) -> dict:
+    return dict(BASE, **AGENT[agent])
+
+
+# ---------------------------------------------------------------- the subprocess
+
+def _cli(argv) -> tuple[int, str]:
+    from jaxrl_stack import cli
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = cli.main(argv)
+    return rc, err.getvalue()
+
+
+def _multi_device_runs(out: Path):
+    """The runs and facts that the tests check, on DEVICES forced host devices."""
+    import jax
+
+    from jaxrl_stack import config, loggers, loop, sharding, train
+
+    assert jax.local_device_count() == DEVICES
+    config.compile_cache(out / "cache")
+    traces = []
+    real_build = loop.build
+
+    def counting_build(*args, **kwargs):  # counts the traces of each program's chunk
+        program = real_build(*args, **kwargs)
+        traces.append(0)
+        index = len(traces) - 1
+
+        def chunk(carry):
+            traces[index] += 1
+            return program.chunk(carry)
+
+        return dataclasses.replace(program, chunk=chunk)
+
+    loop.build = counting_build
+    facts = {"traces": {}, "all_reduce": {}, "seconds": {}}
+
+    class Facts(loggers.Callback):
+        def __init__(self, name, stop_after=None):
+            self.name, self.stop_after = name, stop_after
+
+        def on_evaluation(self, runner, ev):
+            return ev.chunk == self.stop_after
+
+        def on_end(self, runner, outcome):  # the result types of every all-reduce
+            facts["all_reduce"][self.name] = re.findall(r"= (\S.*?) all-reduce\(", runner.compiled_text())
+            facts["traces"][self.name] = traces[-1]
+
+    quiet = dict(progress=False, log=lambda m: None)
+    for name, (agent, seed, devices, seeds) in RUNS.items():
+        start = time.perf_counter()
+        run = config.resolve("toy_point", agent, seed=seed, overrides=overrides(agent))
+        stop = 1 if name == "sac-4" else None  # stopped at its first evaluation, resumed below
+        train.train(run, out / name, [Facts(name, stop)], seeds=seeds, devices=devices, **quiet)
+        facts["seconds"][name] = time.perf_counter() - start
+    rc, err = _cli(["train", "--resume", str(out / "sac-4"), "--devices", str(DEVICES), "--no-progress"])
+    facts["resume"] = dict(rc=rc, stderr=err)
+
+    run = config.resolve("toy_point", "sac", seed=0, overrides=overrides("sac"))
+    sharding.is_main = lambda: False  # as process 1 of several: computes the same, writes nothing
+    facts["worker"] = train.train(run, out / "worker", seeds=0, devices=DEVICES, **quiet)
+    facts["worker_wrote"] = (out / "worker").exists()
+
+    toy = ["--env", "toy_point", "--agent", "sac", "--total-steps", "300", "--train.warmup_steps", "60",
+           "--agent.batch_size", "16", "--no-progress", "--run-dir", str(out / "refused")]
+    facts["errors"] = {name: _cli(argv) for name, argv in {
+        "too_many": ["train", *toy, "--num-envs", "4", "--devices", "8"],
+        "not_a_count": ["train", *toy, "--num-envs", "4", "--devices", "two"],
+        "envs": ["train", *toy, "--num-envs", "6", "--devices", "4"],
+        "seeds": ["sweep", "--seeds", "3", *toy, "--num-envs", "4", "--devices", "2"],
+    }.items()}
+    facts["refused_wrote"] = (out / "refused").exists()
+    (out / "facts.json").write_text(json.dumps(facts))
+
+
+# ---------------------------------------------------------------- the tests
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sharding")
+    flags = f"--xla_force_host_platform_device_count={DEVICES} --xla_backend_optimization_level=0"
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
+               PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    proc = subprocess.run([sys.executable, __file__, str(out)], env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return out, json.loads((out / "facts.json").read_text())
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        return [{k: float(v) if v else np.nan for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+
+
+def _assert_same_rows(a: Path, b: Path):
+    rows_a, rows_b = _rows(a), _rows(b)
+    assert len(rows_a) == len(rows_b) == 3
+    for ra, rb in zip(rows_a, rows_b):
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            np.testing.assert_allclose(rb[k], ra[k], rtol=1e-3, atol=1e-5, err_msg=f"{b} {k} at {ra['env_steps']}")
+
+
+@pytest.mark.parametrize("agent,devices", [("sac", 4), ("tdmpc", 2)])
+def test_a_split_run_writes_the_one_device_rows(runs, agent, devices):
+    out, facts = runs
+    _assert_same_rows(out / f"{agent}-1" / "metrics.csv", out / f"{agent}-{devices}" / "metrics.csv")
+    assert not np.isnan(_rows(out / f"{agent}-1" / "metrics.csv")[-1]["critic_loss" if agent == "sac" else
+                                                                       "value_loss"])
+
+
+def test_a_split_sweep_seed_is_the_one_device_sweeps(runs):
+    out, _ = runs
+    for seed in (0, 1):
+        _assert_same_rows(out / "sweep-1" / f"seed_{seed}" / "metrics.csv",
+                          out / "sweep-2" / f"seed_{seed}" / "metrics.csv")
+    assert _rows(out / "sweep-2" / "seed_0" / "metrics.csv") != _rows(out / "sweep-2" / "seed_1" / "metrics.csv")
+
+
+def test_the_split_program_all_reduces_gradients_and_is_traced_once(runs):
+    _, facts = runs
+    hidden_grad = "f32[16,16]"  # the gradient of a 16 x 16 layer (SAC's hidden layer, TD-MPC's MLPs)
+    for name in ("sac-4", "tdmpc-2"):
+        assert any(hidden_grad in types for types in facts["all_reduce"][name]), facts["all_reduce"][name]
+    assert facts["all_reduce"]["sac-1"] == []
+    # A sweep's seeds share no gradients: its one all-reduce is whether any env resets this step.
+    assert facts["all_reduce"]["sweep-2"] and all(t == "pred[]" for t in facts["all_reduce"]["sweep-2"])
+    assert all(count == 1 for count in facts["traces"].values()), facts["traces"]
+
+
+def test_a_sharded_state_resumes_to_the_unbroken_rows(runs):
+    out, facts = runs
+    assert facts["resume"]["rc"] == 0, facts["resume"]["stderr"]
+    assert f"split over {DEVICES} cpu devices" in facts["resume"]["stderr"]
+    _assert_same_rows(out / "sac-1" / "metrics.csv", out / "sac-4" / "metrics.csv")
+    assert (out / "sac-4" / "final.json").exists() and not (out / "sac-4" / "state.npz").exists()
+
+
+def test_a_process_other_than_0_writes_nothing(runs):
+    out, facts = runs
+    assert not facts["worker_wrote"]
+    final = _rows(out / "sac-1" / "metrics.csv")[-1]
+    np.testing.assert_allclose(facts["worker"]["critic_loss"], final["critic_loss"], rtol=1e-3)
+
+
+@pytest.mark.parametrize("name,needle", [("too_many", "--devices 8 is more than the 4 local cpu device"),
+                                         ("not_a_count", "--devices two is not valid; valid choices: all"),
+                                         ("envs", "train.num_envs 6 does not split over 4 devices"),
+                                         ("seeds", "--seeds 3 does not split over 2 devices")])
+def test_a_bad_device_count_is_one_line(runs, name, needle):
+    _, facts = runs
+    rc, err = facts["errors"][name]
+    lines = err.strip().splitlines()  # the error, after at most the "run folder" line
+    assert rc == 2 and lines[-1].startswith("error: ") and needle in lines[-1] and "valid choices" in lines[-1], err
+    assert all(line.startswith("run folder: ") for line in lines[:-1]) and "Traceback" not in err
+    assert not facts["refused_wrote"]
+
+
+def test_the_host_variables_are_parsed_and_checked():
+    from jaxrl_stack import sharding
+    from jaxrl_stack.config import ConfigError
+
+    env = {sharding.COORDINATOR: "node0:1234", sharding.NUM_PROCESSES: "2", sharding.PROCESS_ID: "1"}
+    assert sharding.distributed_options(env) == dict(coordinator_address="node0:1234", num_processes=2, process_id=1)
+    assert sharding.distributed_options({}) is None and sharding.initialize({}) is False
+    bad = {"JAXRL_PROCESS_ID set without": {sharding.PROCESS_ID: "0"},
+           "valid choices: 0 to 1": dict(env, **{sharding.PROCESS_ID: "2"}),
+           "is not valid; give host:port": dict(env, **{sharding.COORDINATOR: "node0"}),
+           "must be integers": dict(env, **{sharding.NUM_PROCESSES: "two"})}
+    for needle, given in bad.items():
+        with pytest.raises(ConfigError, match=re.escape(needle)) as e:
+            sharding.distributed_options(given)
+        assert "\n" not in str(e.value)
+
+
+if __name__ == "__main__":
+    _multi_device_runs(Path(sys.argv[1]))
