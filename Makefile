@@ -18,7 +18,7 @@ ARGS ?=
 STEPS_FLAG := $(if $(STEPS),--total-steps $(STEPS),)
 RUN_DIR_FLAG := $(if $(RUN_DIR),--run-dir $(RUN_DIR),)
 
-.PHONY: install train resume sweep eval bench bench-peers test lint clean
+.PHONY: install train resume sweep eval bench bench-peers bench-scaling test lint clean
 
 install: $(STAMP)
 
@@ -45,6 +45,9 @@ bench: $(STAMP)
 
 bench-peers: $(STAMP)
 	$(BIN)/python experiments/bench_peers.py $(ARGS)
+
+bench-scaling: $(STAMP)
+	$(BIN)/python experiments/bench_scaling.py --env $(ENV) --agent $(AGENT) --preset $(PRESET) $(ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests $(ARGS)
