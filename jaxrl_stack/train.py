@@ -133,9 +133,9 @@ class Runner:
     def __init__(self, run: RunConfig, seeds: int = 0, devices: int | str = 1):
         self.config, self.seeds = run, seeds
         module = agents.get(run.agent)
+        # A device count that does not fit is a ConfigError, as a bad config is in build: before anything compiles.
         self.mesh = sharding.mesh_for(devices, run.train.num_envs, module.batch_size(run.agent_config), seeds)
         constraint = sharding.batch_constraint(self.mesh) if self.mesh is not None and not seeds else None
-        # ConfigError before anything compiles
         self.env, self.agent, self.spec, self.program = build(run, constraint)
         p = self.program
         self.seed_list = [run.seed + i for i in range(seeds)] if seeds > 0 else None

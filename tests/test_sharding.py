@@ -78,7 +78,7 @@ def _multi_device_runs(out: Path):
     facts = {"traces": {}, "all_reduce": {}, "seconds": {}}
 
     class Facts(loggers.Callback):
-        def __init__(self, name, stop_after=None):
+        def __init__(self, name, stop_after=None):  # stop_after: the evaluation to stop the run at
             self.name, self.stop_after = name, stop_after
 
         def on_evaluation(self, runner, ev):
@@ -92,13 +92,15 @@ def _multi_device_runs(out: Path):
     for name, (agent, seed, devices, seeds) in RUNS.items():
         start = time.perf_counter()
         run = config.resolve("toy_point", agent, seed=seed, overrides=overrides(agent))
-        stop = 1 if name == "sac-4" else None  # stopped at its first evaluation, resumed below
-        train.train(run, out / name, [Facts(name, stop)], seeds=seeds, devices=devices, **quiet)
+        train.train(run, out / name, [Facts(name)], seeds=seeds, devices=devices, **quiet)
         facts["seconds"][name] = time.perf_counter() - start
-    rc, err = _cli(["train", "--resume", str(out / "sac-4"), "--devices", str(DEVICES), "--no-progress"])
+
+    # Stopped at its first evaluation on one device, resumed on DEVICES: both programs are compiled already.
+    run = config.resolve("toy_point", "sac", seed=0, overrides=overrides("sac"))
+    train.train(run, out / "resumed", [Facts("resumed", stop_after=1)], devices=1, **quiet)
+    rc, err = _cli(["train", "--resume", str(out / "resumed"), "--devices", str(DEVICES), "--no-progress"])
     facts["resume"] = dict(rc=rc, stderr=err)
 
-    run = config.resolve("toy_point", "sac", seed=0, overrides=overrides("sac"))
     sharding.is_main = lambda: False  # as process 1 of several: computes the same, writes nothing
     facts["worker"] = train.train(run, out / "worker", seeds=0, devices=DEVICES, **quiet)
     facts["worker_wrote"] = (out / "worker").exists()
@@ -169,12 +171,12 @@ def test_the_split_program_all_reduces_gradients_and_is_traced_once(runs):
     assert all(count == 1 for count in facts["traces"].values()), facts["traces"]
 
 
-def test_a_sharded_state_resumes_to_the_unbroken_rows(runs):
+def test_a_state_resumes_on_another_device_count_to_the_unbroken_rows(runs):
     out, facts = runs
     assert facts["resume"]["rc"] == 0, facts["resume"]["stderr"]
-    assert f"split over {DEVICES} cpu devices" in facts["resume"]["stderr"]
-    _assert_same_rows(out / "sac-1" / "metrics.csv", out / "sac-4" / "metrics.csv")
-    assert (out / "sac-4" / "final.json").exists() and not (out / "sac-4" / "state.npz").exists()
+    assert "resuming" in facts["resume"]["stderr"] and f"split over {DEVICES} cpu devices" in facts["resume"]["stderr"]
+    _assert_same_rows(out / "sac-1" / "metrics.csv", out / "resumed" / "metrics.csv")
+    assert (out / "resumed" / "final.json").exists() and not (out / "resumed" / "state.npz").exists()
 
 
 def test_a_process_other_than_0_writes_nothing(runs):
