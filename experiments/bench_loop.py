@@ -20,12 +20,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax
-import jax.numpy as jnp
 
 import envs
 from jaxrl_stack import agents
 from jaxrl_stack.config import parse_overrides, resolve
 from jaxrl_stack.train import Runner
+from timing import training_chunks
 
 
 def env_rate(env, num_envs, steps, repeats=3):
@@ -56,19 +56,7 @@ def train_rate(run_cfg, steps, repeats=2):
     cfg = dataclasses.replace(run_cfg.train, eval_every=steps * per_iter, warmup_steps=steps * per_iter,
                               total_steps=10 * steps * per_iter)
     runner = Runner(dataclasses.replace(run_cfg, train=cfg))
-    carry = runner.init()
-    if runner.program.pretrain is not None:  # time the updates of training, not the pre-training
-        carry = carry.replace(pretrained=jnp.asarray(True))
-    t = time.perf_counter()
-    carry, _ = runner.chunk(carry)
-    jax.block_until_ready(carry)
-    compile_and_warm = time.perf_counter() - t
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        carry, m = runner.chunk(carry)
-        jax.block_until_ready(carry)
-        best = min(best, time.perf_counter() - t)
+    carry, m, best, compile_and_warm = training_chunks(runner, repeats)
     mem = None
     try:
         stats = jax.devices()[0].memory_stats() or {}

@@ -20,17 +20,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax
-import jax.numpy as jnp
 
 from jaxrl_stack import agents
 from jaxrl_stack.config import ConfigError, env_spec, parse_overrides, resolve
 from jaxrl_stack.train import Runner
+from timing import training_chunks
 
 
 def settings(devices, envs_per_device, total_envs, batch_per_device, total_batch):
@@ -52,19 +51,7 @@ def chunk_rate(env, agent, overrides, preset, action_repeat, devices, num_envs, 
         "train.num_envs": num_envs, "agent.batch_size": batch, "train.eval_every": chunk,
         "train.warmup_steps": chunk, "train.total_steps": (repeats + 2) * chunk}), profile=preset)
     runner = Runner(run, devices=devices)
-    carry = runner.init()
-    if runner.program.pretrain is not None:  # time the updates of training, not the pre-training
-        carry = carry.replace(pretrained=jnp.asarray(True))
-    start = time.perf_counter()
-    carry, _ = runner.chunk(carry)  # compile, and the warm-up chunk
-    jax.block_until_ready(carry)
-    first_s = time.perf_counter() - start
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        carry, metrics = runner.chunk(carry)
-        jax.block_until_ready(carry)
-        best = min(best, time.perf_counter() - start)
+    _, metrics, best, first_s = training_chunks(runner, repeats)  # the first: compile and the warm-up chunk
     if float(metrics["updates"]) != steps * run.train.updates_per_step:
         raise RuntimeError(f"the timed chunk ran {float(metrics['updates'])} updates, not one batch per step")
     return chunk / best, first_s
