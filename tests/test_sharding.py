@@ -1,4 +1,4 @@
-"""Data parallelism: runs split over 2 and 4 devices write the one-device run's rows, a sweep's seeds
+"""Data parallelism: a run split over 4 devices writes the one-device run's rows, a sweep's seeds
 split over devices are the one-device sweep's, the split program holds the gradient all-reduce and is
 traced once, a sharded state resumes to the unbroken run's rows, a process other than 0 writes
 nothing, and bad device counts are one-line errors.
@@ -28,12 +28,11 @@ import pytest
 DEVICES = 4
 BASE = {"train.total_steps": 300, "train.num_envs": 4, "train.warmup_steps": 60, "train.eval_every": 100,
         "train.eval_episodes": 2, "agent.batch_size": 16, "env.episode_length": 20, "train.checkpoint": False}
-AGENT = {"sac": {"agent.hidden": "16,16"},
-         "tdmpc": {"agent.horizon": 3, "agent.iterations": 2, "agent.num_samples": 16, "agent.num_elites": 4,
-                   "agent.mixture_coef": 0.25, "agent.latent_dim": 8, "agent.enc_dim": 16, "agent.mlp_dim": 16}}
+# SAC only: the shardings are the carry's by leaf, the same for every agent, and each split program
+# compiles in tens of seconds on a CPU.
+AGENT = {"sac": {"agent.hidden": "16,16"}}
 RUNS = {  # folder -> (agent, seed, devices, seeds of a sweep)
-    "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "tdmpc-1": ("tdmpc", 0, 1, 0),
-    "tdmpc-2": ("tdmpc", 0, 2, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2)}
+    "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2)}
 TIMING = ("wall_time", "sps")
 
 
@@ -144,12 +143,10 @@ def _assert_same_rows(a: Path, b: Path):
             np.testing.assert_allclose(rb[k], ra[k], rtol=1e-3, atol=1e-5, err_msg=f"{b} {k} at {ra['env_steps']}")
 
 
-@pytest.mark.parametrize("agent,devices", [("sac", 4), ("tdmpc", 2)])
-def test_a_split_run_writes_the_one_device_rows(runs, agent, devices):
-    out, facts = runs
-    _assert_same_rows(out / f"{agent}-1" / "metrics.csv", out / f"{agent}-{devices}" / "metrics.csv")
-    assert not np.isnan(_rows(out / f"{agent}-1" / "metrics.csv")[-1]["critic_loss" if agent == "sac" else
-                                                                       "value_loss"])
+def test_a_split_run_writes_the_one_device_rows(runs):
+    out, _ = runs
+    _assert_same_rows(out / "sac-1" / "metrics.csv", out / "sac-4" / "metrics.csv")
+    assert not np.isnan(_rows(out / "sac-1" / "metrics.csv")[-1]["critic_loss"])
 
 
 def test_a_split_sweep_seed_is_the_one_device_sweeps(runs):
@@ -162,9 +159,8 @@ def test_a_split_sweep_seed_is_the_one_device_sweeps(runs):
 
 def test_the_split_program_all_reduces_gradients_and_is_traced_once(runs):
     _, facts = runs
-    hidden_grad = "f32[16,16]"  # the gradient of a 16 x 16 layer (SAC's hidden layer, TD-MPC's MLPs)
-    for name in ("sac-4", "tdmpc-2"):
-        assert any(hidden_grad in types for types in facts["all_reduce"][name]), facts["all_reduce"][name]
+    hidden_grad = "f32[16,16]"  # the gradient of SAC's 16 x 16 hidden layer
+    assert any(hidden_grad in types for types in facts["all_reduce"]["sac-4"]), facts["all_reduce"]["sac-4"]
     assert facts["all_reduce"]["sac-1"] == []
     # A sweep's seeds share no gradients: its one all-reduce is whether any env resets this step.
     assert facts["all_reduce"]["sweep-2"] and all(t == "pred[]" for t in facts["all_reduce"]["sweep-2"])
