@@ -85,7 +85,7 @@ def capacity_for(cfg: TrainConfig, action_repeat: int) -> int:
     return max(2, min(iterations + 1, 1_000_000 // cfg.num_envs))
 
 
-def _row(obs, action, env_state):
+def replay_row(obs, action, env_state):
     """One replay row: the obs, the action taken there, and how we arrived at the obs."""
     terminal = env_state.done * (1.0 - env_state.info["truncation"])
     return dict(obs=obs, action=action, reward=env_state.reward, terminal=terminal, first=env_state.info["first"])
@@ -126,7 +126,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         k_agent, k_env, k_carry = jax.random.split(key, 3)
         agent_state = agent.init(k_agent, spec, agent_config)
         env_state = reset(jax.random.split(k_env, n))
-        example = jax.tree.map(lambda x: x[0], _row(env_state.obs, jnp.zeros((n, spec.action_size)), env_state))
+        example = jax.tree.map(lambda x: x[0], replay_row(env_state.obs, jnp.zeros((n, spec.action_size)), env_state))
         return Carry(
             agent=agent_state, actor=agent.init_carry(agent_state, n), env=env_state,
             replay=rb.init(example, capacity, n), key=k_carry, iteration=jnp.zeros((), jnp.int32),
@@ -164,7 +164,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         action, actor = jax.lax.cond(warm, random, policy, None)
         if cfg.demo_envs:
             action = jnp.where(is_demo[:, None], demo_act(env_state.obs, k_random), action)
-        replay = rb.add(carry.replay, _row(env_state.obs, action, env_state))
+        replay = rb.add(carry.replay, replay_row(env_state.obs, action, env_state))
         env_state = step_env(env_state, action)
         ep_ret = carry.episode_return * (1.0 - env_state.info["first"]) + env_state.reward
         finished = env_state.done

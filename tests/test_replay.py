@@ -68,16 +68,16 @@ def test_empty_buffer_gives_zero_mask():
 def test_termination_vs_truncation_rows():
     """A truncated episode keeps its true last obs (bootstrap); a terminated one is marked terminal."""
     import envs
-    from jaxrl_stack.loop import _row
+    from jaxrl_stack.loop import replay_row
 
     env = envs.make("toy_point", episode_length=3)
     s = env.reset(jax.random.PRNGKey(0))
     rows = []
     for _ in range(4):
         a = jnp.zeros(1)
-        rows.append(_row(s.obs, a, s))
+        rows.append(replay_row(s.obs, a, s))
         s = env.step(s, a)
-    rows.append(_row(s.obs, a, s))
+    rows.append(replay_row(s.obs, a, s))
     # rows: first, mid, mid, last (truncated: not terminal, holds the real last obs), first of next episode.
     assert [float(r["first"]) for r in rows] == [1, 0, 0, 0, 1]
     assert [float(r["terminal"]) for r in rows] == [0, 0, 0, 0, 0]
@@ -86,7 +86,7 @@ def test_termination_vs_truncation_rows():
     s = env.reset(jax.random.PRNGKey(0))
     s = s.replace(data=jnp.array([1.99, 1.0]), obs=jnp.array([1.99, 1.0]))
     s = env.step(s, jnp.ones(1))
-    r = _row(s.obs, jnp.zeros(1), s)
+    r = replay_row(s.obs, jnp.zeros(1), s)
     assert float(r["terminal"]) == 1.0
 
 

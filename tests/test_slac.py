@@ -136,7 +136,7 @@ def test_network_output_shapes_and_dtypes(state, batch):
     assert (recon.shape, recon.dtype) == ((length, b, SIDE, SIDE, 3), jnp.float32)
     r_mean, r_std = model.apply(state.model, z[:-1], batch["action"][:-1], z[1:], method=slac.LatentModel.reward_dist)
     assert r_mean.shape == r_std.shape == (length - 1, b) and bool(jnp.all(r_std > 0))
-    tr = slac._ac_inputs(state, batch, jax.random.PRNGKey(3))
+    tr = slac.actor_critic_inputs(state, batch, jax.random.PRNGKey(3))
     h = CFG.history_length
     assert tr["x"].shape == tr["next_x"].shape == (b, h * CFG.feature_size + (h - 1) * ACTIONS)
     assert tr["z"].shape == tr["next_z"].shape == (b, CFG.latent1_size + CFG.latent2_size)
@@ -326,7 +326,7 @@ def test_actor_critic_transition_is_the_last_of_the_sequence(state, batch):
     stamped = dict(batch, action=jnp.broadcast_to(t[..., None], batch["action"].shape),
                    reward=jnp.broadcast_to(100 + t, (length, b)), terminal=jnp.broadcast_to(t / 100, (length, b)),
                    mask=jnp.broadcast_to(1 - t / 200, (length, b)))
-    tr = slac._ac_inputs(state, stamped, jax.random.PRNGKey(4))
+    tr = slac.actor_critic_inputs(state, stamped, jax.random.PRNGKey(4))
     np.testing.assert_allclose(tr["action"], h - 1)
     np.testing.assert_allclose(tr["reward"], (100 + h) * CFG.reward_scale)
     np.testing.assert_allclose(tr["discount"], 1 - h / 100, rtol=1e-6)
@@ -352,15 +352,15 @@ def test_cross_episode_windows_are_the_ones_acting_sees(state, batch):
     h = CFG.history_length
     starts = [0, 1, 2, 3, 1, 2][:batch["first"].shape[1]]
     seq = _with_starts(batch, starts)
-    tr = slac._ac_inputs(state, seq, jax.random.PRNGKey(5))
+    tr = slac.actor_critic_inputs(state, seq, jax.random.PRNGKey(5))
     model, _, _ = slac.build_networks(CFG, SPEC)
     carry = slac.init_carry(state, len(starts))
     windows = []
     for t in range(h + 1):
         first = jnp.ones(len(starts)) if t == 0 else seq["first"][t]
-        frames, actions = slac._slide(carry, {"pixels": seq["obs"]["pixels"][t]}, first)
+        frames, actions = slac.slide_window(carry, {"pixels": seq["obs"]["pixels"][t]}, first)
         feats = model.apply(state.model, slac.model_images(frames, SPEC), method=slac.LatentModel.encode)
-        windows.append(slac._actor_input(feats, actions))
+        windows.append(slac.actor_input(feats, actions))
         carry = slac.observe(state, carry, {"pixels": seq["obs"]["pixels"][t]}, first, seq["action"][t])
     np.testing.assert_allclose(tr["x"], windows[h - 1], atol=1e-5)
     np.testing.assert_allclose(tr["next_x"], windows[h], atol=1e-5)
@@ -401,13 +401,13 @@ def test_update_takes_every_gradient_from_the_same_state(state, batch):
     key = jax.random.PRNGKey(7)
     k_model, k_ac = jax.random.split(key)
     new, _ = UPDATE(state, batch, key)
-    modelled, _ = jax.jit(slac._model_step)(state, batch, k_model)
-    acted, _ = jax.jit(slac._actor_critic_step)(state, batch, k_ac)
+    modelled, _ = jax.jit(slac.pretrain_update)(state, batch, k_model)
+    acted, _ = jax.jit(slac.actor_critic_update)(state, batch, k_ac)
     for got, want in ((new.model, modelled.model), (new.actor, acted.actor), (new.critic, acted.critic),
                       (new.target_critic, acted.target_critic), (new.log_alpha, acted.log_alpha)):
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert int(new.model_step) == int(state.model_step) + 1 and int(new.step) == int(state.step) + 1
     # The model step does change what the actor-critic would see.
-    late, _ = jax.jit(slac._actor_critic_step)(modelled, batch, k_ac)
+    late, _ = jax.jit(slac.actor_critic_update)(modelled, batch, k_ac)
     assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(late.actor), jax.tree.leaves(acted.actor)))

@@ -157,7 +157,7 @@ def test_output_shapes_and_ranges():
 def test_tdmpc2_switches_share_the_code_path():
     config = tdmpc.Config(**{**SMALL.__dict__, "layer_norm_mish": True, "simnorm_dim": 4, "num_q": 5})
     state = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)
-    world, _ = tdmpc._nets(state)
+    world, _ = tdmpc.build_networks(config, SPEC)
     z = world.apply(state.world, jnp.ones((3, OBS)), method=tdmpc.World.encode)
     np.testing.assert_allclose(z.reshape(3, -1, 4).sum(-1), 1.0, rtol=1e-5)  # SimNorm groups
     qs = world.apply(state.world, z, jnp.zeros((3, ACT)), method=tdmpc.World.q)

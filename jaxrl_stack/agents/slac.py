@@ -315,13 +315,14 @@ def init_carry(state: AgentState, num_envs: int) -> ActorCarry:
                       actions=jnp.zeros((num_envs, h - 1, spec.action_size), jnp.float32))
 
 
-def _actor_input(features, actions):
-    """features [B, H, F] and actions [B, H - 1, A] -> [B, H * F + (H - 1) * A]."""
+def actor_input(features, actions):
+    """The actor's input from a window: features [B, H, F] and actions [B, H - 1, A] -> [B, H * F + (H - 1) * A]."""
     return jnp.concatenate([features.reshape(features.shape[0], -1), actions.reshape(actions.shape[0], -1)], -1)
 
 
-def _slide(carry: ActorCarry, obs, first):
-    """The window with the new frame appended; an env that just reset is filled with it, zero actions."""
+def slide_window(carry: ActorCarry, obs, first):
+    """(frames, actions) of the window with the new frame appended, before the next action is chosen;
+    an env that just reset is filled with its frame and zero actions (the window `act` sees)."""
     pixels = obs["pixels"]  # [N, *pixels shape] uint8
     reset = first > 0
     expand = lambda m, x: m.reshape(m.shape + (1,) * (x.ndim - 1))
@@ -334,16 +335,16 @@ def _slide(carry: ActorCarry, obs, first):
 
 def observe(state: AgentState, carry: ActorCarry, obs, first, action):
     """Records a frame and an action chosen elsewhere (random warm-up), so the window holds what was executed."""
-    frames, actions = _slide(carry, obs, first)
+    frames, actions = slide_window(carry, obs, first)
     return ActorCarry(frames=frames, actions=jnp.concatenate([actions, action[:, None]], 1)[:, 1:])
 
 
 def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     """Slides each env's window by the new frame; an env that just reset fills it with that frame, zero actions."""
     model, actor, _ = build_networks(state.config, state.spec)
-    frames, actions = _slide(carry, obs, first)
+    frames, actions = slide_window(carry, obs, first)
     features = model.apply(state.model, model_images(frames, state.spec), method=LatentModel.encode)
-    x = _actor_input(features, actions)
+    x = actor_input(features, actions)
     if explore:
         action, _ = ac.sample_action(actor, state.actor, x, key)
     else:
@@ -452,7 +453,7 @@ def pretrain_update(state: AgentState, batch, key):
 # ----------------------------------------------------------------------------- actor-critic
 
 
-def _ac_inputs(state: AgentState, batch, key):
+def actor_critic_inputs(state: AgentState, batch, key):
     """Posterior latents and actor inputs for the last transition of each sequence (no gradient into the model)."""
     cfg, spec = state.config, state.spec
     model, _, _ = build_networks(cfg, spec)
@@ -467,8 +468,8 @@ def _ac_inputs(state: AgentState, batch, key):
     first = jnp.moveaxis(first, 0, 1)  # [B, L]
     return dict(
         z=z[h - 1], next_z=z[h],
-        x=_actor_input(*_window(features[:, :h], actions[:, :h - 1], first[:, :h])),
-        next_x=_actor_input(*_window(features[:, 1:], actions[:, 1:h], first[:, 1:])),
+        x=actor_input(*_window(features[:, :h], actions[:, :h - 1], first[:, :h])),
+        next_x=actor_input(*_window(features[:, 1:], actions[:, 1:h], first[:, 1:])),
         action=batch["action"][h - 1],
         reward=batch["reward"][h] * cfg.reward_scale,
         discount=1.0 - batch["terminal"][h],
@@ -490,12 +491,14 @@ def _window(features, actions, first):
     return features, actions
 
 
-def _actor_critic_step(state: AgentState, batch, key):
+def actor_critic_update(state: AgentState, batch, key):
+    """The actor-critic half of `update`: one step of critics, actor and temperature on all sequences,
+    the latents and windows from the model as it is in `state`."""
     cfg = state.config
     _, actor, critic = build_networks(cfg, state.spec)
     actor_tx, critic_tx, alpha_tx = _ac_optimizers(cfg)
     k_latent, k_critic, k_actor = jax.random.split(key, 3)
-    inputs = _ac_inputs(state, batch, k_latent)
+    inputs = actor_critic_inputs(state, batch, k_latent)
     tr = dict(obs=inputs["z"], next_obs=inputs["next_z"], policy_obs=inputs["x"], next_policy_obs=inputs["next_x"],
               action=inputs["action"], reward=inputs["reward"], discount=cfg.gamma * inputs["discount"],
               weight=inputs["weight"])
@@ -514,7 +517,7 @@ def update(state: AgentState, batch, key):
     before any is applied, so the actor-critic's latents and features come from the model as it was."""
     k_model, k_ac = jax.random.split(key)
     modelled, metrics = _model_step(state, batch, k_model)
-    state, ac_metrics = _actor_critic_step(state, batch, k_ac)
+    state, ac_metrics = actor_critic_update(state, batch, k_ac)
     state = state.replace(model=modelled.model, model_opt=modelled.model_opt, model_step=modelled.model_step)
     metrics.update(ac_metrics)
     return state, metrics

@@ -183,10 +183,9 @@ class ActorCarry:
     mean: jax.Array  # float32 [N, H, A] last plan's sampling mean, warm start of the next one
 
 
-def _nets(state_or_config, action_size=None):
-    config = getattr(state_or_config, "config", state_or_config)
-    action_size = action_size or state_or_config.spec.action_size
-    return World(config), Policy(config, action_size)
+def build_networks(config: Config, spec):
+    """The (world model, policy) Flax modules of a config and env spec."""
+    return World(config), Policy(config, spec.action_size)
 
 
 def _optimizer(config: Config):
@@ -212,7 +211,7 @@ def init(key, spec, config: Config) -> AgentState:
                          f"{config.num_samples + _num_pi_trajs(config)}]")
     if config.horizon < 1 or config.iterations < 1:
         raise ValueError(f"agent.horizon={config.horizon} and agent.iterations={config.iterations} must be >= 1")
-    world, policy = _nets(config, spec.action_size)
+    world, policy = build_networks(config, spec)
     k_world, k_policy = jax.random.split(key)
     obs_shape = spec.obs["state"].shape if isinstance(spec.obs, dict) else spec.obs.shape
     obs = jnp.zeros((1,) + tuple(obs_shape), jnp.float32)
@@ -334,7 +333,7 @@ def plan(config: Config, z, init_mean, std_floor, key, dynamics, terminal_value,
 def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     """Plans for all envs; explore: an elite drawn by score plus std noise; otherwise the planner's mean."""
     c = state.config
-    world, policy = _nets(state)
+    world, policy = build_networks(state.config, state.spec)
     wp, pp = state.world, state.policy
 
     def dynamics(z, a):
@@ -384,7 +383,7 @@ def _sequences(batch, config: Config):
 
 def world_loss(world_params, state: AgentState, seq, key):
     c = state.config
-    world, policy = _nets(state)
+    world, policy = build_networks(state.config, state.spec)
     k_a, k_q = jax.random.split(key)
     # Targets: online encoder + policy at the next observation, target Q; target encoder for consistency.
     next_z = world.apply(state.world, seq["next_obs"], method=World.encode)
@@ -415,7 +414,7 @@ def world_loss(world_params, state: AgentState, seq, key):
 
 def policy_loss(policy_params, state: AgentState, zs, weight, key):
     """-rho^t-weighted min-Q of the policy's action on detached latents zs [H+1, B, Z]."""
-    world, policy = _nets(state)
+    world, policy = build_networks(state.config, state.spec)
     a = policy.apply(policy_params, zs)
     q = _min_two(world.apply(state.world, zs, a, method=World.q), key)  # [H+1, B]
     return -jnp.sum(weight * q) / zs.shape[1]
