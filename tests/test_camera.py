@@ -258,24 +258,37 @@ def test_options_are_validated():
 
 
 def test_supersampling_averages_rays_and_comes_closer_to_a_finer_image():
-    """supersample=k: k x k rays per pixel, averaged; nearer a 4 x 4-ray image than one ray per pixel is."""
+    """supersample=k: k x k rays per pixel, averaged; nearer a 4 x 4-ray image than one ray per pixel is.
+
+    On the physics-free test scene (its pose drawn by native MuJoCo), so that only the camera compiles."""
+    from envs import core
+    from envs.pixels import Pixels
+
+    shuffle = core.wrap(_Shuffle(), episode_length=5)
+    data = shuffle.reset(jax.random.PRNGKey(0)).data
+
+    def render(*args, **kw):
+        return np.asarray(jax.jit(Pixels(shuffle, *args, **kw).render)(data))
+
     images = {}
     for k in (1, 2, 4):
-        env = envs.make("cheetah_run_pixels", size=16, supersample=k)
-        pixels = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs["pixels"]
-        assert pixels.shape == (16, 16, 3) and pixels.dtype == jnp.uint8
-        images[k] = np.asarray(pixels, np.float64)
+        pixels = render(("front",), 16, supersample=k)
+        assert pixels.shape == (16, 16, 3) and pixels.dtype == np.uint8
+        images[k] = pixels.astype(np.float64)
     one, two = np.abs(images[1] - images[4]).mean(), np.abs(images[2] - images[4]).mean()
     assert two < 0.8 * one, (one, two)
-    # The pooled image is the block mean of the fine one.
-    from envs.pixels import _mean_pool
-
-    fine = jnp.asarray(np.random.default_rng(0).integers(0, 256, (8, 12, 3)), jnp.uint8)
-    want = np.asarray(fine, np.float64).reshape(4, 2, 3, 4, 3).mean((1, 3))
-    np.testing.assert_array_equal(np.asarray(_mean_pool(fine, 2, 4)), np.round(want).astype(np.uint8))
-    # Every stacking view keeps its shape.
+    # The pooled image is the rounded block mean of the one-ray image at k times the size; side by side,
+    # of the cameras' square images at k times the size, next to each other (blocks of k x 2k rays).
+    want = np.round(images[1].reshape(8, 2, 8, 2, 3).mean((1, 3))).astype(np.uint8)
+    np.testing.assert_array_equal(render(("front",), 8, supersample=2), want)
+    both = render(("front", "top"), 16, layout="channels").astype(np.float64)  # [16, 16, 6]
+    wide = np.concatenate([both[..., :3], both[..., 3:]], axis=1)  # [16, 32, 3]
+    want = np.round(wide.reshape(8, 2, 8, 4, 3).mean((1, 3))).astype(np.uint8)
+    np.testing.assert_array_equal(render(("front", "top"), 8, layout="side_by_side", supersample=2), want)
+    # The env option reaches the pixel wrapper, and every stacking view keeps its shape.
     for view, channels in (("side_by_side", 3), ("channels", 6)):
         env = envs.make("stack_pixels", size=16, view=view, supersample=2)
+        assert env.supersample == 2 and env.layout == view
         assert jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs["pixels"].shape == (16, 16, channels)
     flat = envs.make("stack_pixels", size=16, pool=False, supersample=2)
     assert jax.eval_shape(flat.reset, jax.random.PRNGKey(0)).obs["pixels"].shape == (16, 16, 3)

@@ -1,5 +1,6 @@
 """The Gymnasium door (envs/gym.py): Gymnasium's own checks, the vector API contract, and equality
 with the JAX env it wraps. Most checks use the pure-JAX toy env; one uses the stacking task's pixels."""
+import collections
 import os
 import subprocess
 import sys
@@ -15,7 +16,8 @@ from gymnasium.utils import passive_env_checker as passive
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 import envs
-from envs.gym import make_vec
+from envs import core
+from envs.gym import JaxVectorEnv, make_vec
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -26,8 +28,26 @@ def _reference_reset(env, seed, num_envs):
     return jax.vmap(env.reset)(jax.random.split(sub, num_envs))
 
 
+class _CountingTraces(core.Wrapper):
+    """Counts how often reset and the batched step are traced: once each for one compiled program."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.traces = collections.Counter()
+
+    def reset(self, key):
+        self.traces["reset"] += 1
+        return self.env.reset(key)
+
+    def step_batch(self, states, actions):
+        self.traces["step"] += 1
+        return self.env.step_batch(states, actions)
+
+
 def test_gymnasium_checks_and_the_vector_contract():
-    vec = make_vec("toy_point", num_envs=3, episode_length=4)
+    counted = _CountingTraces(envs.make("toy_point", episode_length=4))
+    vec = JaxVectorEnv(counted, 3, name="toy_point")
+    before = collections.Counter(counted.traces)  # the spaces' shape evaluations
     assert isinstance(vec, VectorEnv) and vec.num_envs == 3
     assert vec.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
     assert vec.single_action_space == spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -52,7 +72,9 @@ def test_gymnasium_checks_and_the_vector_contract():
         def rollout():
             return [vec.reset(seed=5)] + [vec.step(a) for a in actions]
 
-        first, again = rollout(), rollout()
+        first = rollout()
+        traced = dict(counted.traces)
+        again = rollout()
         assert env_checker.data_equivalence(first, again, exact=True)  # seeded steps are deterministic
         for call in first[1:]:
             obs, rewards, terminated, truncated, infos = call
@@ -64,8 +86,8 @@ def test_gymnasium_checks_and_the_vector_contract():
             assert set(infos) == {"position"} and infos["position"].shape == (3,)
         assert first[4][3].all()  # the time limit of 4 steps truncates every env
         vec.step(actions[0].astype(np.float64))  # Gymnasium users pass any float dtype
-        # One compiled program each for reset and step, whatever was passed in.
-        assert vec._reset_fn._cache_size() == 1 and vec._step_fn._cache_size() == 1
+        # One compiled program each for reset and step, whatever was passed in: no trace after the first rollout.
+        assert traced == dict(before + collections.Counter(reset=1, step=1)) and counted.traces == traced
     # Every call returns fresh buffers: modifying one result never changes another.
     returned = [(call[0], call[-1]) for call in first]
     for one, other in combinations(returned, 2):
