@@ -14,6 +14,8 @@ PRESET ?= cpu
 STEPS ?=
 RUN_DIR ?=
 ARGS ?=
+# make test: one pytest-xdist worker per core; TEST_WORKERS=0 runs the suite in one process.
+TEST_WORKERS ?= auto
 
 STEPS_FLAG := $(if $(STEPS),--total-steps $(STEPS),)
 RUN_DIR_FLAG := $(if $(RUN_DIR),--run-dir $(RUN_DIR),)
@@ -50,7 +52,7 @@ bench-scaling: $(STAMP)
 	$(BIN)/python experiments/bench_scaling.py --env $(ENV) --agent $(AGENT) --preset $(PRESET) $(ARGS)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest tests $(ARGS)
+	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/python -m compileall -q jaxrl_stack envs experiments tests lab
