@@ -7,8 +7,8 @@
 #   sac_curriculum:S the same without demonstrations, starting 20 % of training episodes with red held
 #                    and 20 % with the open gripper around it (--env.held 0.2 --env.pregrasp 0.2)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
-# Each run stops at its last evaluation within BUDGET_S. The run folders come back in OUT_DIR without
-# their full state (state.npz), which holds the replay.
+# Each run stops at its last evaluation within BUDGET_S. The run folders come back in OUT_DIR/runs.tar.gz
+# without their full state (state.npz), which holds the replay; the logs in OUT_DIR/logs.tar.gz.
 set -u
 out=$1 budget=$2; shift 2
 jobs=("$@")
@@ -32,8 +32,11 @@ for job in "${jobs[@]}"; do
 done
 sleep 150; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
 wait
+folders=()
 for job in "${jobs[@]}"; do
-  name=${job%%:*} seed=${job##*:} d=/tmp/runs/${job%%:*}-s${job##*:}
-  mkdir -p "$out/$name-s$seed" && tar -C "$d" --exclude state.npz -cf - . | tar -C "$out/$name-s$seed" -xf -
-  echo "== $job"; tail -n 3 "$out/$name-s$seed.log"
+  folders+=("${job%%:*}-s${job##*:}")
+  echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
 done
+# One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
+tar -C /tmp/runs --exclude state.npz -czf "$out/runs.tar.gz" "${folders[@]}"
+tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)

@@ -4,7 +4,11 @@ import shutil
 import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+# Optimisation level 0: the tests' tiny programs compile faster, and that outweighs their
+# slower runs. The few tests whose programs run long (the oracle's 400-step rollouts) compile theirs at
+# XLA's default level 3, through jax.jit(..., compiler_options={"xla_backend_optimization_level": 3}).
+# Both sides of every comparison are compiled alike.
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1 --xla_backend_optimization_level=0")
 
 # One persistent compilation cache for the whole session, shared by pytest-xdist workers and by the
 # subprocesses the tests start: many tests compile the same tiny program, and each compile after the

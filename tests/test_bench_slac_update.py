@@ -29,11 +29,14 @@ def test_parts_of_the_model_update_run_and_change_the_model():
     from jaxrl_stack.agents import slac
     from jaxrl_stack.config import resolve
 
-    spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((32, 32, 3), jnp.uint8)}, action_size=2,
+    # A tiny model on 8x8 images: what is checked is which parts run and change the model, not their speed.
+    spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((8, 8, 3), jnp.uint8)}, action_size=2,
                    episode_length=50, action_repeat=1)
-    cfg = resolve("cheetah_run_pixels", "slac", profile="cpu").agent_config
-    state = slac.init(jax.random.PRNGKey(0), spec, cfg)
-    batch = bench.batch_for(cfg, 32, 2, np.random.default_rng(0))
+    cfg = resolve("cheetah_run_pixels", "slac", profile="cpu", overrides={
+        "agent.base_depth": 4, "agent.feature_size": 16, "agent.latent1_size": 4, "agent.latent2_size": 8,
+        "agent.model_hidden": 16, "agent.history_length": 2, "agent.model_batch_size": 2}).agent_config
+    state = jax.jit(lambda key: slac.init(key, spec, cfg))(jax.random.PRNGKey(0))
+    batch = bench.batch_for(cfg, 8, 2, np.random.default_rng(0))
     parts = bench.parts(state, batch, jax.random.PRNGKey(1))
     assert set(parts) == {"sgd", "encode", "decode", "filter", "adam", "pretrain_update"}
     before = jax.tree.leaves(state.model)

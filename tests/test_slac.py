@@ -86,7 +86,7 @@ def test_layers_start_glorot_uniform_as_in_the_official_model():
     cfg = slac.Config(base_depth=8, feature_size=32, latent1_size=8, latent2_size=16, model_hidden=32, hidden=(32, 32))
     spec = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((16, 16, 3), jnp.uint8)}, action_size=ACTIONS,
                    episode_length=20, action_repeat=1)
-    st = slac.init(jax.random.PRNGKey(3), spec, cfg)
+    st = jax.jit(lambda k: slac.init(k, spec, cfg))(jax.random.PRNGKey(3))
     checked = 0
     for params in (st.model, st.actor, st.critic):
         for path, x in jax.tree_util.tree_leaves_with_path(params):
@@ -259,9 +259,10 @@ def test_bfloat16_convs_keep_float32_parameters_and_outputs(state, batch):
     assert feats.dtype == jnp.float32
     bf_state = state.replace(config=cfg)
     key = jax.random.PRNGKey(4)
-    (loss32, _), (loss16, _) = (slac.model_loss(state.model, s, batch, key) for s in (state, bf_state))
+    loss = jax.jit(lambda p, s: slac.model_loss(p, s, batch, key)[0])
+    loss32, loss16 = loss(state.model, state), loss(state.model, bf_state)
     assert abs(float(loss16) - float(loss32)) < 0.01 * abs(float(loss32))
-    grads = jax.grad(lambda p: slac.model_loss(p, bf_state, batch, key)[0])(state.model)
+    grads = jax.jit(jax.grad(loss))(state.model, bf_state)
     assert all(g.dtype == jnp.float32 for g in jax.tree.leaves(grads))
     assert all(bool(jnp.isfinite(g).all()) for g in jax.tree.leaves(grads))
 

@@ -1,7 +1,7 @@
 """Stacking task: oracle success, reward stages, gripper kinematics, rest stability, reset, options,
 the mixture of triplets (triplet 0) and the curriculum's starts.
 
-CPU-sized: the triplet-1 tests share one compiled rollout (32 envs x 400
+CPU-sized: the triplet-1 tests share one compiled rollout (16 envs x 400
 steps, vmapped and scanned), whose per-env policy is either the oracle or a
 given open-loop action sequence; the triplet-0 tests share one short rollout
 of the wrapped env (auto-reset included) with both curriculum starts on.
@@ -22,7 +22,7 @@ from envs.stack.oracle import policy
 from envs.stack.shapes import TRIPLETS
 from envs.stack.task import HELD_DEPTH, PREGRASP_CLEARANCE, StackEnv
 
-NUM_ENVS = 32
+NUM_ENVS = 16
 STEPS = 400
 
 
@@ -35,7 +35,7 @@ def _env():
 def _rollout_fn():
     env = _env()
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 3})  # runs long: full opt
     def rollout(keys, actions, use_oracle):
         """keys [N]; actions [T, N, 5] (used where use_oracle[n] == 0)."""
         start = jax.vmap(env.reset)(keys)
@@ -53,7 +53,7 @@ def _rollout_fn():
 
 @functools.lru_cache(maxsize=None)
 def _results():
-    """Envs 0-31 run the oracle in one call; a second call runs the scripted tests."""
+    """Envs 0-15 run the oracle in one call; a second call runs the scripted tests."""
     keys = jax.random.split(jax.random.PRNGKey(0), NUM_ENVS)
     zeros = jnp.zeros((STEPS, NUM_ENVS, 5)).at[..., 4].set(-1.0)
     oracle = jax.device_get(_rollout_fn()(keys, zeros, jnp.ones(NUM_ENVS)))
@@ -166,11 +166,11 @@ def test_oracle_agent_contract():
     from jaxrl_stack import agents
 
     oracle = agents.get("oracle")
-    env = envs.make("stack")
+    env, reset = _default_env_and_reset()
     spec = envs.spec(env)
     state = oracle.init(jax.random.PRNGKey(0), spec, oracle.Config())
     carry = oracle.init_carry(state, 2)
-    obs = jnp.stack([env.reset(jax.random.PRNGKey(i)).obs for i in range(2)])
+    obs = jnp.stack([reset(jax.random.PRNGKey(i)).obs for i in range(2)])
     action, carry = oracle.act(state, carry, obs, jnp.ones(2), jax.random.PRNGKey(1), False)
     assert action.shape == (2, 5) and bool(jnp.all(jnp.abs(action) <= 1))
     state, metrics = oracle.update(state, None, jax.random.PRNGKey(2))
