@@ -1,5 +1,5 @@
-"""Data parallelism: a run split over 4 devices writes the one-device run's rows, a sweep's seeds
-split over devices are the one-device sweep's, the split program holds the gradient all-reduce and is
+"""Data parallelism: a run split over devices writes the one-device run's rows (SAC, TD-MPC and
+SLAC), a sweep's seeds split over devices are the one-device sweep's, the split program holds the gradient all-reduce and is
 traced once, a sharded state resumes to the unbroken run's rows, a process other than 0 writes
 nothing, and bad device counts are one-line errors.
 
@@ -28,11 +28,18 @@ import pytest
 DEVICES = 4
 BASE = {"train.total_steps": 300, "train.num_envs": 4, "train.warmup_steps": 60, "train.eval_every": 100,
         "train.eval_episodes": 2, "agent.batch_size": 16, "env.episode_length": 20, "train.checkpoint": False}
-# SAC only: the shardings are the carry's by leaf, the same for every agent, and each split program
-# compiles in tens of seconds on a CPU.
-AGENT = {"sac": {"agent.hidden": "16,16"}}
+# Tiny agents: each split program compiles in seconds to tens of seconds on a CPU. SLAC runs on the
+# toy task seen as 8x8 images.
+AGENT = {"sac": {"agent.hidden": "16,16"},
+         "tdmpc": {"agent.latent_dim": 16, "agent.mlp_dim": 16, "agent.num_samples": 16, "agent.num_elites": 4,
+                   "agent.iterations": 2, "agent.horizon": 2},
+         "slac": {"agent.batch_size": 8, "agent.model_batch_size": 4, "agent.pretrain_steps": 10,
+                  "agent.base_depth": 4, "agent.feature_size": 16, "agent.latent1_size": 4, "agent.latent2_size": 8,
+                  "agent.model_hidden": 16, "agent.hidden": "16,16", "agent.history_length": 2, "env.size": 8}}
+ENV = {"sac": "toy_point", "tdmpc": "toy_point", "slac": "toy_point_pixels"}
 RUNS = {  # folder -> (agent, seed, devices, seeds of a sweep)
-    "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2)}
+    "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2),
+    "tdmpc-1": ("tdmpc", 0, 1, 0), "tdmpc-2": ("tdmpc", 0, 2, 0), "slac-1": ("slac", 0, 1, 0), "slac-4": ("slac", 0, 4, 0)}
 TIMING = ("wall_time", "sps")
 
 
@@ -90,7 +97,7 @@ def _multi_device_runs(out: Path):
     quiet = dict(progress=False, log=lambda m: None)
     for name, (agent, seed, devices, seeds) in RUNS.items():
         start = time.perf_counter()
-        run = config.resolve("toy_point", agent, seed=seed, overrides=overrides(agent))
+        run = config.resolve(ENV[agent], agent, seed=seed, overrides=overrides(agent))
         train.train(run, out / name, [Facts(name)], seeds=seeds, devices=devices, **quiet)
         facts["seconds"][name] = time.perf_counter() - start
 
@@ -143,10 +150,12 @@ def _assert_same_rows(a: Path, b: Path):
             np.testing.assert_allclose(rb[k], ra[k], rtol=1e-3, atol=1e-5, err_msg=f"{b} {k} at {ra['env_steps']}")
 
 
-def test_a_split_run_writes_the_one_device_rows(runs):
+@pytest.mark.parametrize("one,split", [("sac-1", "sac-4"), ("tdmpc-1", "tdmpc-2"), ("slac-1", "slac-4")])
+def test_a_split_run_writes_the_one_device_rows(runs, one, split):
     out, _ = runs
-    _assert_same_rows(out / "sac-1" / "metrics.csv", out / "sac-4" / "metrics.csv")
-    assert not np.isnan(_rows(out / "sac-1" / "metrics.csv")[-1]["critic_loss"])
+    _assert_same_rows(out / one / "metrics.csv", out / split / "metrics.csv")
+    last = _rows(out / one / "metrics.csv")[-1]
+    assert last["updates"] > 0 and all(np.isfinite(v) for k, v in last.items() if k != "eval_return_std")
 
 
 def test_a_split_sweep_seed_is_the_one_device_sweeps(runs):
