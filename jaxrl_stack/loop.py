@@ -26,7 +26,9 @@ class TrainConfig:
     num_envs: int = 8
     """Parallel training environments."""
     warmup_steps: int = 5_000
-    """Environment steps of uniform random actions before updates start."""
+    """Environment steps of uniform random actions before updates start. An agent with a pre-training
+    phase (SLAC's model, TD-MPC's seed updates) pre-trains at the end of the chunk in which the warm-up
+    ends and updates only after it, so a warm-up of whole chunks (eval_every env steps) loses no steps."""
     updates_per_step: int = 1
     """Gradient updates after each vectorised env step (one step of all envs)."""
     capacity_per_env: int = 0

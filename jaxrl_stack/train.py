@@ -226,6 +226,15 @@ class Runner:
         return (self._pretrain is not None and iteration >= self.warmup_iterations
                 and not bool(np.all(carry.pretrained)))
 
+    def pretrain_env_step(self) -> int | None:
+        """The env step (per seed) after which the pre-training runs: the end of the first chunk that
+        ends no earlier than the warm-up. None for an agent without pre-training. Until then the agent
+        acts, but makes no update; a warm-up that ends on a chunk boundary loses no steps."""
+        if self._pretrain is None:
+            return None
+        chunks = max(1, -(-self.warmup_iterations // self.program.steps_per_chunk))
+        return min(chunks, self.num_chunks) * self.env_steps_per_chunk
+
     def pretrain(self, carry):
         """The agent's model pre-training on the replay collected so far: (carry, metrics)."""
         return self._pretrain(carry)
@@ -514,6 +523,11 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
         log(f"resuming {run_dir} at env step {env_steps}")
     else:
         carry = runner.init()
+    pretrain_at = runner.pretrain_env_step()
+    if not resume and pretrain_at is not None and pretrain_at - run.train.warmup_steps >= runner.program.env_steps_per_iteration:
+        log(f"note: the pre-training runs at the end of a chunk, at env step {pretrain_at:,}, not at train.warmup_steps "
+            f"{run.train.warmup_steps:,}; until then the agent acts without updates. A warm-up of a whole number of "
+            f"chunks ({runner.env_steps_per_chunk:,} env steps each, from train.eval_every) loses no steps")
     if runner.mesh is not None:
         split = "seeds" if seeds else "envs and update batch"
         log(f"{split} split over {runner.mesh.size} {jax.default_backend()} devices "

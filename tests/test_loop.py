@@ -352,3 +352,11 @@ def test_every_registered_agent_is_an_agent_record_and_the_loop_takes_only_those
         dataclasses.replace(plain, pretrain_steps=lambda config: 5)
     with pytest.raises(TypeError, match="agents.Agent record"):
         loop.build(envs.make("toy_point", episode_length=20), sac, AGENT_CFG, CFG)
+
+
+def test_pre_training_runs_at_the_end_of_the_chunk_in_which_warm_up_ends():
+    base = {"train.total_steps": 480, "train.num_envs": 2, "train.eval_every": 120, "env.size": 8}
+    at = {w: train.Runner(resolve("toy_point_pixels", "slac", overrides=dict(base, **{"train.warmup_steps": w})))
+          .pretrain_env_step() for w in (80, 120, 130, 480)}
+    assert at == {80: 120, 120: 120, 130: 240, 480: 480}
+    assert train.Runner(resolve("toy_point", "sac")).pretrain_env_step() is None
