@@ -326,6 +326,19 @@ def parse_args(argv):
     return args
 
 
+def write_out(out: Path, lines: list[dict], args, device: str):
+    """The lines so far as OUT's .jsonl beside OUT, a markdown page with the table and what is not matched."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    done = sorted({line["num_envs"] for line in lines})
+    differences = "\n".join(f"- {d}" for d in DIFFERENCES)
+    out.write_text(
+        f"{PLAYGROUND_TASK} (MJX impl jax), SAC, {device}, seed {args.seed}, "
+        f"{', '.join(f'{args.steps[n]:,} env steps at {n} envs' for n in done)}, "
+        f"{args.num_evals} evaluations of {args.eval_episodes} episodes\n\n{table(lines)}\n\n"
+        f"Not matched:\n\n{differences}\n")
+
+
 def main(argv=None):
     args = parse_args(argv)
     from jaxrl_stack import agents
@@ -353,18 +366,9 @@ def main(argv=None):
         for line in summarise(results, n, args, device, shim):
             print(json.dumps(line), flush=True)
             lines.append(line)
-    text = table(lines)
-    differences = "\n".join(f"- {d}" for d in DIFFERENCES)
-    print(f"\n{text}\n\nNot matched:\n{differences}")
-    if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
-        out.write_text(
-            f"{PLAYGROUND_TASK} (MJX impl jax), SAC, {device}, seed {args.seed}, "
-            f"{', '.join(f'{t:,} env steps at {n} envs' for n, t in args.steps.items())}, "
-            f"{args.num_evals} evaluations of {args.eval_episodes} episodes\n\n{text}\n\n"
-            f"Not matched:\n\n{differences}\n")
+        if args.out:  # after each env count, so that a run cut short keeps what it measured
+            write_out(Path(args.out), lines, args, device)
+    print(f"\n{table(lines)}\n\nNot matched:\n" + "\n".join(f"- {d}" for d in DIFFERENCES))
     return 0
 
 
