@@ -524,7 +524,9 @@ def train(run: RunConfig, run_dir, callbacks=(), *, seeds: int = 0, progress: bo
     else:
         carry = runner.init()
     pretrain_at = runner.pretrain_env_step()
-    if not resume and pretrain_at is not None and pretrain_at - run.train.warmup_steps >= runner.program.env_steps_per_iteration:
+    # A note when the wait is more than a twentieth of the warm-up (chunks of whole iterations round a little).
+    if not resume and pretrain_at is not None and pretrain_at - run.train.warmup_steps > max(
+            runner.program.env_steps_per_iteration, run.train.warmup_steps // 20):
         log(f"note: the pre-training runs at the end of a chunk, at env step {pretrain_at:,}, not at train.warmup_steps "
             f"{run.train.warmup_steps:,}; until then the agent acts without updates. A warm-up of a whole number of "
             f"chunks ({runner.env_steps_per_chunk:,} env steps each, from train.eval_every) loses no steps")
