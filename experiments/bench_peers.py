@@ -326,17 +326,21 @@ def parse_args(argv):
     return args
 
 
+def not_matched() -> str:
+    """What differs between the two and cannot be matched, as a markdown list."""
+    return "\n".join(f"- {d}" for d in DIFFERENCES)
+
+
 def write_out(out: Path, lines: list[dict], args, device: str):
     """The lines so far as OUT's .jsonl beside OUT, a markdown page with the table and what is not matched."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
     done = sorted({line["num_envs"] for line in lines})
-    differences = "\n".join(f"- {d}" for d in DIFFERENCES)
     out.write_text(
         f"{PLAYGROUND_TASK} (MJX impl jax), SAC, {device}, seed {args.seed}, "
         f"{', '.join(f'{args.steps[n]:,} env steps at {n} envs' for n in done)}, "
         f"{args.num_evals} evaluations of {args.eval_episodes} episodes\n\n{table(lines)}\n\n"
-        f"Not matched:\n\n{differences}\n")
+        f"Not matched:\n\n{not_matched()}\n")
 
 
 def main(argv=None):
@@ -368,7 +372,7 @@ def main(argv=None):
             lines.append(line)
         if args.out:  # after each env count, so that a run cut short keeps what it measured
             write_out(Path(args.out), lines, args, device)
-    print(f"\n{table(lines)}\n\nNot matched:\n" + "\n".join(f"- {d}" for d in DIFFERENCES))
+    print(f"\n{table(lines)}\n\nNot matched:\n{not_matched()}")
     return 0
 
 

@@ -219,21 +219,26 @@ class Runner:
         The carry passed in is donated: use the one returned."""
         return self._chunk(carry)
 
-    def pretrain_due(self, carry, chunks_done: int) -> bool:
-        """Whether the model pre-training runs after `chunks_done` chunks: the agent has one, warm-up
-        has ended by then, and it has not run yet. The single place that schedules it."""
-        iteration = self.program.steps_per_chunk * chunks_done
-        return (self._pretrain is not None and iteration >= self.warmup_iterations
-                and not bool(np.all(carry.pretrained)))
-
-    def pretrain_env_step(self) -> int | None:
-        """The env step (per seed) after which the pre-training runs: the end of the first chunk that
-        ends no earlier than the warm-up. None for an agent without pre-training. Until then the agent
-        acts, but makes no update; a warm-up that ends on a chunk boundary loses no steps."""
+    def pretrain_chunk(self) -> int | None:
+        """After how many chunks the pre-training runs: the first chunk that ends no earlier than the
+        warm-up. None for an agent without pre-training, or when the warm-up outlasts the run. The
+        single place that schedules it; until then the agent acts, but makes no update, so a warm-up
+        that ends on a chunk boundary loses no steps."""
         if self._pretrain is None:
             return None
         chunks = max(1, -(-self.warmup_iterations // self.program.steps_per_chunk))
-        return min(chunks, self.num_chunks) * self.env_steps_per_chunk
+        return chunks if chunks <= self.num_chunks else None
+
+    def pretrain_env_step(self) -> int | None:
+        """The env step (per seed) after which the pre-training runs (see `pretrain_chunk`), or None."""
+        chunk = self.pretrain_chunk()
+        return None if chunk is None else chunk * self.env_steps_per_chunk
+
+    def pretrain_due(self, carry, chunks_done: int) -> bool:
+        """Whether the model pre-training runs after `chunks_done` chunks: its chunk has come, and it
+        has not run yet."""
+        chunk = self.pretrain_chunk()
+        return chunk is not None and chunks_done >= chunk and not bool(np.all(carry.pretrained))
 
     def pretrain(self, carry):
         """The agent's model pre-training on the replay collected so far: (carry, metrics)."""

@@ -12,8 +12,10 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1 --x
 
 # One persistent compilation cache for the whole session, shared by pytest-xdist workers and by the
 # subprocesses the tests start: many tests compile the same tiny program, and each compile after the
-# first loads it instead. The controller (or a lone process) makes it and removes it at exit; workers
-# inherit it through the environment.
+# first loads it instead. These are the settings of jaxrl_stack.config.compile_cache, given as JAX's
+# environment variables because that function sets them in one process only, and the subprocesses
+# (`python -c ...` among them) need them too. The controller (or a lone process) makes the folder and
+# removes it at exit; workers inherit it through the environment.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="jaxrl-test-xla-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache

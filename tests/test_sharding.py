@@ -1,7 +1,7 @@
 """Data parallelism: a run split over devices writes the one-device run's rows (SAC, TD-MPC and
-SLAC), a sweep's seeds split over devices are the one-device sweep's, the split program holds the gradient all-reduce and is
-traced once, a sharded state resumes to the unbroken run's rows, a process other than 0 writes
-nothing, and bad device counts are one-line errors.
+SLAC), a sweep's seeds split over devices are the one-device sweep's, the split program holds the
+gradient all-reduce and is traced once, a sharded state resumes to the unbroken run's rows, a process
+other than 0 writes nothing, and bad device counts are one-line errors.
 
 The device count must be set before JAX starts, and the rest of the suite runs on one device, so the
 multi-device runs happen in one subprocess (this file run as a script) with
