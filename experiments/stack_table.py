@@ -4,10 +4,13 @@
         --demos runs/e --episodes 50 --oracle --out docs/stack_results.md
 
 Each run folder is evaluated with `jaxrl-stack eval --run-dir D --env.triplet K --json` (its saved config
-with only the triplet changed). A cell is the mean ± std over the group's seeds (run folders) of each
+with only the triplet changed), or its results are read from `--evals FILE`: JSON lines of that command's
+output, one per folder and triplet (each carries its `run_dir` and `changed_env_options`), for folders
+evaluated on another machine. A cell is the mean ± std over the group's seeds (run folders) of each
 seed's success rate and mean return over `--episodes` episodes. Runs trained with demonstration envs
-(`--demos`) are their own, labelled column; the anchors are RGB-Stacking's released state teachers'
-success and the SLAC report's returns of agents trained on triplet 1 (means of 5 seeds).
+(`--demos` on triplet 1, `--demos-on-all` on every triplet) are their own, labelled columns; the anchors
+are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
+triplet 1 (means of 5 seeds).
 """
 from __future__ import annotations
 
@@ -44,6 +47,31 @@ def evaluate(run_dir, triplet: int, episodes: int, compile_cache=None) -> dict:
     return json.loads(out.getvalue().strip().splitlines()[-1])
 
 
+def read_evals(path) -> dict:
+    """{(run_dir, triplet): result} from JSON lines of `jaxrl-stack eval --json` (optionally wrapped as
+    {"result": ...}); a later line for the same folder and triplet replaces an earlier one."""
+    out = {}
+    for line in Path(path).read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            r = r.get("result", r)
+            out[(str(r["run_dir"]), int(r["changed_env_options"]["triplet"]))] = r
+    return out
+
+
+def from_evals(evals: dict):
+    """An `evaluate` that looks results up instead of running them."""
+    def look_up(run_dir, triplet, episodes, compile_cache=None):
+        r = evals.get((str(run_dir), int(triplet)))
+        if r is None:
+            raise SystemExit(f"error: no evaluation of {run_dir} on triplet {triplet} in --evals")
+        if r["episodes"] != episodes:
+            raise SystemExit(f"error: {run_dir} on triplet {triplet} has {r['episodes']} episodes in --evals, "
+                             f"not --episodes {episodes}")
+        return r
+    return look_up
+
+
 def oracle(triplet: int, episodes: int, seed: int = 0) -> dict:
     """The scripted oracle on one triplet, evaluated by the same program as the agents."""
     import jax
@@ -65,8 +93,9 @@ def cell(values, scale=1.0, digits=1) -> str:
     return text + (f" ({len(v)} seed{'s' if len(v) > 1 else ''})" if len(v) < 3 else "")
 
 
-def table(groups: dict, episodes: int, with_oracle: bool, compile_cache=None) -> str:
-    results = {name: {k: [evaluate(d, k, episodes, compile_cache) for d in dirs] for k in TRIPLETS}
+def table(groups: dict, episodes: int, with_oracle: bool, compile_cache=None, evaluate_fn=None) -> str:
+    evaluate_fn = evaluate_fn or evaluate
+    results = {name: {k: [evaluate_fn(d, k, episodes, compile_cache) for d in dirs] for k in TRIPLETS}
                for name, dirs in groups.items() if dirs}
     head = ["triplet"]
     for name in results:
@@ -94,6 +123,10 @@ def main(argv=None):
     p.add_argument("--trained-on-all", nargs="*", default=[], metavar="RUN_DIR", help="runs trained on triplet 0")
     p.add_argument("--demos", nargs="*", default=[], metavar="RUN_DIR",
                    help="runs trained on triplet 1 with demonstration envs (their own column)")
+    p.add_argument("--demos-on-all", nargs="*", default=[], metavar="RUN_DIR",
+                   help="runs trained on triplet 0 with demonstration envs (their own column)")
+    p.add_argument("--evals", default=None, metavar="FILE",
+                   help="read the folders' results from JSON lines of `jaxrl-stack eval --json` instead of running")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--oracle", action="store_true", help="also evaluate the scripted oracle")
     p.add_argument("--compile-cache", default=None)
@@ -101,12 +134,16 @@ def main(argv=None):
     p.add_argument("--out", default="docs/stack_results.md")
     args = p.parse_args(argv)
     groups = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all,
-              "trained on 1 + demos": args.demos}
+              "trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all}
     if not any(groups.values()):
-        raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all or --demos)")
+        raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all, --demos or "
+                         "--demos-on-all)")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
-    body = table(groups, args.episodes, args.oracle, args.compile_cache)
+    if args.evals and not Path(args.evals).is_file():
+        raise SystemExit(f"error: --evals {args.evals} is not a file")
+    body = table(groups, args.episodes, args.oracle, args.compile_cache,
+                 from_evals(read_evals(args.evals)) if args.evals else None)
     runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
     text = (f"# Stacking: trained agents on triplets 1-5\n\n"
             f"Written by `python experiments/stack_table.py` ({args.episodes} episodes per seed and triplet"
@@ -114,7 +151,8 @@ def main(argv=None):
             f"and mean return. The teacher column is RGB-Stacking's released state teachers; the SLAC report's columns "
             f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs are a separate column "
             f"and are not the ones compared with the anchors.\n\n{body}\n\nRun folders: "
-            + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items()) + "\n")
+            + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items())
+            + (f"; their evaluations: `{args.evals}`" if args.evals else "") + "\n")
     Path(args.out).write_text(text)
     print(text)
 

@@ -7,13 +7,16 @@
 #   sac_curriculum:S the same without demonstrations, starting 20 % of training episodes with red held
 #                    and 20 % with the open gripper around it (--env.held 0.2 --env.pregrasp 0.2)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
-# Each run stops at its last evaluation within BUDGET_S. The run folders come back in OUT_DIR/runs.tar.gz
-# without their full state (state.npz), which holds the replay; the logs in OUT_DIR/logs.tar.gz.
+# Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
+# replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
+# later call on the same warm machine continues the run. The run folders come back in
+# OUT_DIR/runs.tar.gz without state.npz; the logs in OUT_DIR/logs.tar.gz.
 set -u
 out=$1 budget=$2; shift 2
 jobs=("$@")
-mkdir -p "$out" /tmp/runs
-export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/runs/xla_cache
+runs=runs/stack
+mkdir -p "$out" "$runs"
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$runs/xla_cache
 export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / ${#jobs[@]}, 3))")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
 for job in "${jobs[@]}"; do
@@ -25,9 +28,10 @@ for job in "${jobs[@]}"; do
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, tdmpc"; exit 2 ;;
   esac
-  d=/tmp/runs/$name-s$seed
-  ( t0=$(date +%s); timeout $((budget + 20)) python3 -m jaxrl_stack.cli train "${args[@]}" --seed "$seed" \
-      --run-dir "$d" --overwrite --no-progress --time-limit "$budget" > "$out/$name-s$seed.log" 2>&1
+  d=$runs/$name-s$seed
+  if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
+  ( t0=$(date +%s); timeout $((budget + 40)) python3 -m jaxrl_stack.cli train "${start[@]}" \
+      --no-progress --time-limit "$budget" > "$out/$name-s$seed.log" 2>&1
     echo "rc $? wall_s $(( $(date +%s) - t0 ))" >> "$out/$name-s$seed.log" ) &
 done
 sleep 150; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
@@ -38,5 +42,7 @@ for job in "${jobs[@]}"; do
   echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
 done
 # One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
-tar -C /tmp/runs --exclude state.npz -czf "$out/runs.tar.gz" "${folders[@]}"
+du -sh "$runs"/*/* | sort -h | tail -n 8
+tar -C "$runs" --exclude state.npz -czf "$out/runs.tar.gz" "${folders[@]}"
+split -b 15M "$out/runs.tar.gz" "$out/runs.tar.gz.part-" && rm "$out/runs.tar.gz"  # files come back up to 16 MiB each
 tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)

@@ -20,3 +20,30 @@ def test_cells_are_mean_and_std_over_seeds(monkeypatch):
     assert row2[0] == "2"
     assert row2[1] == "70.0 ± 10.0 (2 seeds)" and row2[2] == "150.0 ± 50.0 (2 seeds)"
     assert row2[3] == "47.4" and row2[4] == "24.4"  # teacher on triplet 2, the SLAC report's triplet 2
+
+
+def test_results_read_from_eval_json_lines(tmp_path):
+    # Lines as `jaxrl-stack eval --json` writes them (wrapped or not); the later line for a folder and
+    # triplet wins, and a missing pair or another episode count is an error, not a silent gap.
+    import json
+
+    import pytest
+
+    def line(run, k, success, ret, episodes=5, wrap=False):
+        r = dict(run_dir=run, changed_env_options={"triplet": k}, episodes=episodes,
+                 success_rate=success, return_mean=ret)
+        return json.dumps({"run": run, "triplet": k, "result": r} if wrap else r)
+
+    rows = [line("x", k, 0.1, 10.0) for k in stack_table.TRIPLETS]
+    rows += [line("x", 3, 0.5, 50.0, wrap=True)] + [line("y", k, 0.3, 30.0) for k in stack_table.TRIPLETS]
+    f = tmp_path / "evals.jsonl"
+    f.write_text("\n".join(rows) + "\n")
+    look_up = stack_table.from_evals(stack_table.read_evals(f))
+    text = stack_table.table({"trained on 1 + demos": ["x", "y"]}, episodes=5, with_oracle=False,
+                             evaluate_fn=look_up)
+    row3 = [c.strip() for c in text.splitlines()[4].strip("|").split("|")]
+    assert row3[:3] == ["3", "40.0 ± 10.0 (2 seeds)", "40.0 ± 10.0 (2 seeds)"]
+    with pytest.raises(SystemExit, match="no evaluation of z on triplet 1"):
+        look_up("z", 1, 5)
+    with pytest.raises(SystemExit, match="has 5 episodes"):
+        look_up("x", 1, 50)
