@@ -3,10 +3,12 @@
 For each --num-envs value, in one process: (1) env-steps/s of `envs.batch_step(env)`
 (the batched step the loop uses) under `lax.scan` with uniform random actions; (2) env-steps/s of the full training chunk
 (act -> step -> replay add -> K updates) with updates running every step. Prints one
-JSON line per setting; the ratio train/env is the number to compare across machines.
+JSON line per setting; the ratio train/env is the number to compare across machines. Each --variant
+KEY=VALUE[,KEY=VALUE] adds a row for the training program with those options too, timed in the same
+process against the same env rate.
 
     python experiments/bench_loop.py --env cheetah_run --agent sac --num-envs 128 1024 \
-        --agent.batch_size 512 --train.updates_per_step 8
+        --agent.batch_size 512 --train.updates_per_step 8 --variant train.sample_together=true
 """
 from __future__ import annotations
 
@@ -76,19 +78,29 @@ def main():
     p.add_argument("--steps", type=int, default=50, help="vectorised steps per timed chunk")
     p.add_argument("--preset", default="cpu")
     p.add_argument("--env-only", action="store_true")
+    p.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
+                   help="also time the training program with these options (repeatable)")
     args, rest = p.parse_known_args()
     overrides = parse_overrides(rest)
+    for v in args.variant:
+        if any("=" not in kv for kv in v.split(",")):
+            p.error(f"--variant {v!r} must be KEY=VALUE[,KEY=VALUE], for example train.sample_together=true")
+    variants = [{}] + [dict(kv.split("=", 1) for kv in v.split(",")) for v in args.variant]
     for n in args.num_envs:
-        run = resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}), profile=args.preset)
+        base = dict(overrides, **{"train.num_envs": n})
+        run = resolve(args.env, args.agent, 0, base, profile=args.preset)
         env = envs.make(run.env, **run.env_options)
-        row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
-                   updates_per_step=run.train.updates_per_step,
-                   batch_size=agents.get(args.agent).batch_size(run.agent_config))
-        row["env_sps"] = env_rate(env, n, args.steps)
-        if not args.env_only:
-            row.update(train_rate(run, args.steps))
-            row["train_over_env"] = row["train_sps"] / row["env_sps"]
-        print(json.dumps(row), flush=True)
+        env_sps = env_rate(env, n, args.steps)
+        for variant in variants if not args.env_only else [{}]:
+            run = resolve(args.env, args.agent, 0, dict(base, **variant), profile=args.preset)
+            row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
+                       updates_per_step=run.train.updates_per_step,
+                       batch_size=agents.get(args.agent).batch_size(run.agent_config), variant=variant,
+                       env_sps=env_sps)
+            if not args.env_only:
+                row.update(train_rate(run, args.steps))
+                row["train_over_env"] = row["train_sps"] / row["env_sps"]
+            print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

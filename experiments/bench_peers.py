@@ -78,8 +78,8 @@ DIFFERENCES = (
     "(a constant factor, which Adam removes)",
     "before updates start: Brax fills the replay with its initial policy's actions; ours with "
     "uniform random actions",
-    "replay sampling: Brax draws 8 x 512 transitions with replacement once per vectorised step; "
-    "ours draws each update's 512 two-step sequences on their own",
+    "replay sampling: both draw the vectorised step's 8 x 512 at once (ours: --train.sample_together); "
+    "Brax draws transitions, ours two-step sequences from one env's consecutive rows",
     "time limits: Brax drops the transition into a truncation from the critic loss; ours "
     "bootstraps it from the true last observation, spending one env step per episode on the reset",
     "resets: Playground's Brax wrapper restarts each env from a state cached at its first reset; "
@@ -141,6 +141,7 @@ def our_overrides(args, num_envs: int) -> dict:
         "train.total_steps": args.steps[num_envs],
         "train.warmup_steps": args.warmup_steps,
         "train.updates_per_step": UPDATES_PER_STEP,
+        "train.sample_together": True,  # one draw of the step's 8 x 512, as Brax
         "train.capacity_per_env": -(-args.steps[num_envs] // num_envs) + 1,  # the whole run, as Brax's default
         "train.eval_every": args.steps[num_envs] // args.num_evals,
         "train.eval_episodes": args.eval_episodes,

@@ -50,6 +50,11 @@ class TrainConfig:
     save_state_every: int = 1
     """With save_state: save after every this many evaluations; 0 saves only by the clock and when
     the run stops (a pixel replay takes seconds to write)."""
+    sample_together: bool = False
+    """Draw the batches of a vectorised step's updates_per_step updates in one replay sample of
+    updates_per_step x batch sequences, as Brax's SAC does, instead of one sample per update. The
+    same distribution of batches with fewer, larger gathers; the random draws differ, so runs are
+    not bit-equal to those without it."""
     demo_envs: int = 0
     """Training envs that act with the env's scripted oracle for the whole run (stack only), so that
     demo_envs / num_envs of the replay's rows are demonstrations; evaluation uses the agent alone."""
@@ -143,14 +148,33 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         )
 
     def updates(agent_state, replay, key):
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+        if cfg.sample_together:
+            return updates_together(agent_state, replay, key, zeros)
+
         def body(i, state_metrics):
             state, acc = state_metrics
             k_sample, k_update = jax.random.split(jax.random.fold_in(key, i))
             state, m = agent.update(state, draw(replay, k_sample), k_update)
             return state, jax.tree.map(lambda a, b: a + b / cfg.updates_per_step, acc, m)
 
-        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         return jax.lax.fori_loop(0, cfg.updates_per_step, body, (agent_state, zeros))
+
+    def updates_together(agent_state, replay, key, zeros):
+        u = cfg.updates_per_step
+        k_sample, k_update = jax.random.split(key)
+        flat = rb.sample(replay, k_sample, u * batch, seq_len, cross)  # [L, U*B, ...]
+        # [U, L, B, ...]: update i takes sequences i*B .. (i+1)*B - 1.
+        batches = jax.tree.map(lambda x: jnp.swapaxes(x.reshape(x.shape[0], u, batch, *x.shape[2:]), 0, 1), flat)
+        batches = constrain(batches, 2)
+
+        def body(state_metrics, xs):
+            state, acc = state_metrics
+            sample, k = xs
+            state, m = agent.update(state, sample, k)
+            return (state, jax.tree.map(lambda a, b: a + b / u, acc, m)), None
+
+        return jax.lax.scan(body, (agent_state, zeros), (batches, jax.random.split(k_update, u)))[0]
 
     def one_step(carry: Carry, _):
         key, k_act, k_random, k_update = jax.random.split(carry.key, 4)

@@ -6,7 +6,12 @@
 #   sac_triplet0:S   the same on every triplet (--env.triplet 0)
 #   sac_curriculum:S the same without demonstrations, starting 20 % of training episodes with red held
 #                    and 20 % with the open gripper around it (--env.held 0.2 --env.pregrasp 0.2)
+#   sac_nstep1:S     the sac job with 1-step returns (--agent.n_step 1)
+#   sac_no_ln:S      the sac job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
+# With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
+# (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
+# triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals.
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
 # later call on the same warm machine continues the run. The run folders come back in
@@ -25,8 +30,10 @@ for job in "${jobs[@]}"; do
     sac) args=(--env stack --agent sac --preset gpu) ;;
     sac_triplet0) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
     sac_curriculum) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2) ;;
+    sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
+    sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
-    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, tdmpc"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_nstep1, sac_no_ln, tdmpc"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
@@ -41,8 +48,20 @@ for job in "${jobs[@]}"; do
   folders+=("${job%%:*}-s${job##*:}")
   echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
 done
+if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, the runs at once
+  for f in "${folders[@]}"; do
+    ( for k in 1 2 3 4 5; do
+        python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k --episodes "$EVAL_EPISODES" --json \
+          2>>"$out/eval-$f.log" | tail -n 1 >> "$out/evals-$f.jsonl"
+      done ) &
+  done
+  wait
+  for f in "${folders[@]}"; do cat "$out/evals-$f.jsonl" >> "$out/evals.jsonl"; rm "$out/evals-$f.jsonl"; done
+fi
 # One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
 du -sh "$runs"/*/* | sort -h | tail -n 8
 tar -C "$runs" --exclude state.npz -czf "$out/runs.tar.gz" "${folders[@]}"
 split -b 15M "$out/runs.tar.gz" "$out/runs.tar.gz.part-" && rm "$out/runs.tar.gz"  # files come back up to 16 MiB each
 tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)
+# A call brings back at most 8 files of 64 MiB together: the first pieces of a larger archive come
+# back, and tar extracts the folders they hold whole.

@@ -360,3 +360,33 @@ def test_pre_training_runs_at_the_end_of_the_chunk_in_which_warm_up_ends():
           .pretrain_env_step() for w in (80, 120, 130, 480)}
     assert at == {80: 120, 120: 120, 130: 240, 480: 480}
     assert train.Runner(resolve("toy_point", "sac")).pretrain_env_step() is None
+
+
+def test_sample_together_draws_one_sample_per_step_and_splits_it_among_the_updates(monkeypatch):
+    sizes, update_batches = [], []
+    real_sample, real_update = loop.rb.sample, sac.AGENT.update
+
+    def recording(replay, key, batch, length, cross_episodes=False):
+        sizes.append(batch)
+        return real_sample(replay, key, batch, length, cross_episodes)
+
+    def update(state, batch, key):
+        update_batches.append(jax.tree.map(lambda x: x.shape[:2], batch))
+        return real_update(state, batch, key)
+
+    monkeypatch.setattr(loop.rb, "sample", recording)
+    env = envs.make("toy_point", episode_length=20)
+    cfg = dataclasses.replace(CFG, updates_per_step=3, sample_together=True)
+    program = loop.build(env, dataclasses.replace(sac.AGENT, update=update), AGENT_CFG, cfg)
+    sizes.clear(), update_batches.clear()
+    carry, m = jax.jit(program.chunk)(jax.jit(program.init)(jax.random.PRNGKey(0)))
+    b = AGENT_CFG.batch_size
+    assert sizes == [3 * b]  # one draw for the step's three updates
+    assert update_batches and all(s == (2, b) for leaf in update_batches for s in jax.tree.leaves(
+        leaf, is_leaf=lambda x: isinstance(x, tuple)))
+    ready_steps = program.steps_per_chunk - CFG.warmup_steps // CFG.num_envs  # after the warm-up
+    assert float(m["updates"]) == ready_steps * 3 and np.isfinite(float(m["critic_loss"]))
+    # A different draw from one sample per update, from the same seed.
+    _, per_update, _ = _run(loop.build(env, sac.AGENT, AGENT_CFG, dataclasses.replace(cfg, sample_together=False)),
+                            0, chunks=1)
+    assert not np.allclose(per_update[0]["critic_loss"], m["critic_loss"])

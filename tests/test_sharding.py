@@ -37,14 +37,17 @@ AGENT = {"sac": {"agent.hidden": "16,16"},
                   "agent.base_depth": 4, "agent.feature_size": 16, "agent.latent1_size": 4, "agent.latent2_size": 8,
                   "agent.model_hidden": 16, "agent.hidden": "16,16", "agent.history_length": 2, "env.size": 8}}
 ENV = {"sac": "toy_point", "tdmpc": "toy_point", "slac": "toy_point_pixels"}
-RUNS = {  # folder -> (agent, seed, devices, seeds of a sweep)
+VARIANT = {"together": {"train.sample_together": "true"}}  # agent+variant: the agent with these options
+RUNS = {  # folder -> (agent[+variant], seed, devices, seeds of a sweep)
     "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2),
+    "together-1": ("sac+together", 0, 1, 0), "together-2": ("sac+together", 0, 2, 0),
     "tdmpc-1": ("tdmpc", 0, 1, 0), "tdmpc-2": ("tdmpc", 0, 2, 0), "slac-1": ("slac", 0, 1, 0), "slac-4": ("slac", 0, 4, 0)}
 TIMING = ("wall_time", "sps")
 
 
 def overrides(agent: str) -> dict:
-    return dict(BASE, **AGENT[agent])
+    agent, _, variant = agent.partition("+")
+    return dict(BASE, **AGENT[agent], **VARIANT.get(variant, {}))
 
 
 # ---------------------------------------------------------------- the subprocess
@@ -97,7 +100,8 @@ def _multi_device_runs(out: Path):
     quiet = dict(progress=False, log=lambda m: None)
     for name, (agent, seed, devices, seeds) in RUNS.items():
         start = time.perf_counter()
-        run = config.resolve(ENV[agent], agent, seed=seed, overrides=overrides(agent))
+        name_of_agent = agent.partition("+")[0]
+        run = config.resolve(ENV[name_of_agent], name_of_agent, seed=seed, overrides=overrides(agent))
         train.train(run, out / name, [Facts(name)], seeds=seeds, devices=devices, **quiet)
         facts["seconds"][name] = time.perf_counter() - start
 
@@ -150,7 +154,8 @@ def _assert_same_rows(a: Path, b: Path):
             np.testing.assert_allclose(rb[k], ra[k], rtol=1e-3, atol=1e-5, err_msg=f"{b} {k} at {ra['env_steps']}")
 
 
-@pytest.mark.parametrize("one,split", [("sac-1", "sac-4"), ("tdmpc-1", "tdmpc-2"), ("slac-1", "slac-4")])
+@pytest.mark.parametrize("one,split", [("sac-1", "sac-4"), ("together-1", "together-2"), ("tdmpc-1", "tdmpc-2"),
+                                       ("slac-1", "slac-4")])
 def test_a_split_run_writes_the_one_device_rows(runs, one, split):
     out, _ = runs
     _assert_same_rows(out / one / "metrics.csv", out / split / "metrics.csv")
