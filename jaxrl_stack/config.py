@@ -50,7 +50,8 @@ def _parse(text, default, where: str):
             return tuple(inner(x) for x in text.replace("(", "").replace(")", "").split(",") if x.strip())
         return text
     except ValueError:
-        raise ConfigError(f"{where}: expected {kind.__name__}, got {text!r}") from None
+        choices = " (true or false)" if kind is bool else ""
+        raise ConfigError(f"{where}: expected {kind.__name__}{choices}, got {text!r}") from None
 
 
 def _apply(obj_fields: dict, overrides: dict, group: str, owner: str):

@@ -31,6 +31,7 @@ def no_compile(monkeypatch):
     (["train", "--agent.lr", "fast"], r"agent.lr: expected float, got 'fast'"),
     (["train", "--env.bogus", "1"], r"unknown option env.bogus for env 'cartpole_swingup'; valid options: "),
     (["train", "--train.num_envs", "x"], r"train.num_envs: expected int, got 'x'"),
+    (["train", "--train.sample_together", "maybe"], r"train.sample_together: expected bool \(true or false\), got 'maybe'"),
     (["train", "--num-envs", "0"], r"train.num_envs=0 must be >= 1"),
     (["train", "--total-steps", "-5"], r"train.total_steps=-5 must be >= 1"),
     (["train", "--bogus", "1"], r"unrecognised argument '--bogus'"),
