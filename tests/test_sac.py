@@ -124,3 +124,29 @@ def test_obs_norm_tracks_the_weighted_batch_statistics():
     moved = state.replace(obs_stats=dict(state.obs_stats, mean=state.obs_stats["mean"] + 3.0))
     a2, _ = sac.act(moved, (), obs, jnp.zeros(4), jax.random.PRNGKey(0), False)
     assert not np.allclose(a1, a2)
+
+
+def test_stacked_critics_are_the_two_critics_with_their_parameters_stacked():
+    # critic_stacked computes both Q MLPs as one vmapped MLP: with the two MLPs' parameters stacked
+    # on a leading axis it gives the same (q1, q2), and its update moves both critics.
+    from jaxrl_stack.agents import actor_critic as ac
+
+    obs, action = jax.random.normal(jax.random.PRNGKey(0), (7, 3)), jnp.ones((7, 2)) * 0.3
+    for layer_norm in (False, True):
+        two = ac.TwinCritic((16, 8), layer_norm)
+        stacked = ac.TwinCritic((16, 8), layer_norm, stacked=True)
+        p = two.init(jax.random.PRNGKey(1), obs, action)["params"]
+        joined = {"params": {"VmapMLP_0": jax.tree.map(lambda a, b: jnp.stack([a, b]), p["MLP_0"], p["MLP_1"])}}
+        assert jax.tree.structure(joined) == jax.tree.structure(stacked.init(jax.random.PRNGKey(1), obs, action))
+        for got, want in zip(stacked.apply(joined, obs, action), two.apply({"params": p}, obs, action)):
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        q1, q2 = two.apply({"params": p}, obs, action)
+        assert not np.allclose(q1, q2)  # two critics, not one
+
+    cfg = sac.Config(hidden=(32, 32), critic_stacked=True)
+    state = sac.init(jax.random.PRNGKey(0), SPEC, cfg)
+    new, m = jax.jit(sac.update)(state, _batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    moved = jax.tree.map(lambda a, b: np.abs(np.asarray(a) - np.asarray(b)).max(axis=tuple(range(1, a.ndim))),
+                         new.critic, state.critic)
+    assert all(np.all(d > 0) for d in jax.tree.leaves(moved))  # each of the two critics' every leaf
+    assert np.isfinite(float(m["critic_loss"]))

@@ -51,15 +51,23 @@ class Actor(nn.Module):
 
 
 class TwinCritic(nn.Module):
-    """Two independent Q MLPs on concat(obs, action): (q1, q2), each [...]."""
+    """Two independent Q MLPs on concat(obs, action): (q1, q2), each [...]. With `stacked`, the two
+    are one MLP vmapped over a leading parameter axis of 2: the same function with one batched
+    matmul per layer instead of two matmuls."""
 
     hidden: tuple
     layer_norm: bool = False
     hidden_init: Callable = nn.linear.default_kernel_init
+    stacked: bool = False
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], -1)
+        if self.stacked:
+            pair = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
+                           out_axes=0, axis_size=2)
+            q = pair(self.hidden, 1, layer_norm=self.layer_norm, hidden_init=self.hidden_init)(x)[..., 0]
+            return q[0], q[1]
         q1, q2 = (MLP(self.hidden, 1, layer_norm=self.layer_norm, hidden_init=self.hidden_init)(x)[..., 0]
                   for _ in range(2))
         return q1, q2

@@ -39,6 +39,10 @@ class Config:
     cut at the episode's end (m <= n_step). 1 is the usual one-step SAC target."""
     critic_layer_norm: bool = False
     """LayerNorm before each critic activation."""
+    critic_stacked: bool = False
+    """Compute the twin critics as one MLP vmapped over stacked parameters (one batched matmul per
+    layer) rather than two MLPs: the same function, fewer and larger kernels; its checkpoints hold
+    the critics' parameters stacked, so they load only with this option on."""
     init_alpha: float = 1.0
     """Initial temperature."""
     target_entropy_scale: float = 1.0
@@ -88,7 +92,8 @@ def actor_network(config: Config, action_size: int) -> ac.Actor:
 
 def critic_network(config: Config) -> ac.TwinCritic:
     """The twin critics of this config; an agent whose critics see the state reuses them."""
-    return ac.TwinCritic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm)
+    return ac.TwinCritic(tuple(config.critic_hidden or config.hidden), config.critic_layer_norm,
+                         stacked=config.critic_stacked)
 
 
 def optimizer(config: Config):
