@@ -145,12 +145,14 @@ def main(argv=None):
     body = table(groups, args.episodes, args.oracle, args.compile_cache,
                  from_evals(read_evals(args.evals)) if args.evals else None)
     runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
+    no_plain = ("" if args.trained_on_1 or args.trained_on_all else
+                " Every run here trained with demonstration envs: no run without them is in the table.")
     text = (f"# Stacking: trained agents on triplets 1-5\n\n"
             f"Written by `python experiments/stack_table.py` ({args.episodes} episodes per seed and triplet"
             f"{', ' + args.machine if args.machine else ''}). Cells are mean ± std over seeds of each seed's success rate "
             f"and mean return. The teacher column is RGB-Stacking's released state teachers; the SLAC report's columns "
             f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs are a separate column "
-            f"and are not the ones compared with the anchors.\n\n{body}\n\nRun folders: "
+            f"and are not the ones compared with the anchors.{no_plain}\n\n{body}\n\nRun folders: "
             + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items())
             + (f"; their evaluations: `{args.evals}`" if args.evals else "") + "\n")
     Path(args.out).write_text(text)
