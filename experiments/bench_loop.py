@@ -25,7 +25,7 @@ import jax
 
 import envs
 from jaxrl_stack import agents
-from jaxrl_stack.config import parse_overrides, resolve
+from jaxrl_stack.config import ConfigError, parse_overrides, resolve
 from jaxrl_stack.train import Runner
 from timing import training_chunks
 
@@ -51,13 +51,20 @@ def env_rate(env, num_envs, steps, repeats=3):
     return num_envs * steps * spec.action_repeat / best
 
 
-def train_rate(run_cfg, steps, repeats=2):
+def timed_runner(run_cfg, steps) -> Runner:
+    """The training program of run_cfg in chunks of `steps` vectorised steps, the first of them all
+    warm-up, so later chunks run updates on every step. Built, not compiled: a bad setting raises
+    ConfigError here."""
     spec = envs.spec(envs.make(run_cfg.env, **run_cfg.env_options))
     per_iter = run_cfg.train.num_envs * spec.action_repeat
-    # Warm-up of exactly one chunk, so later chunks run updates on every step.
     cfg = dataclasses.replace(run_cfg.train, eval_every=steps * per_iter, warmup_steps=steps * per_iter,
                               total_steps=10 * steps * per_iter)
-    runner = Runner(dataclasses.replace(run_cfg, train=cfg))
+    return Runner(dataclasses.replace(run_cfg, train=cfg))
+
+
+def train_rate(runner: Runner, repeats=2):
+    cfg = runner.config.train
+    per_iter = runner.program.env_steps_per_iteration
     carry, m, best, compile_and_warm = training_chunks(runner, repeats)
     mem = None
     try:
@@ -86,19 +93,25 @@ def main():
         if any("=" not in kv for kv in v.split(",")):
             p.error(f"--variant {v!r} must be KEY=VALUE[,KEY=VALUE], for example train.sample_together=true")
     variants = [{}] + [dict(kv.split("=", 1) for kv in v.split(",")) for v in args.variant]
+    if args.env_only:
+        variants = [{}]
+    try:  # every setting resolved and its program built before anything compiles
+        runs = {n: [resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}, **variant),
+                            profile=args.preset) for variant in variants] for n in args.num_envs}
+        runners = {n: [timed_runner(run, args.steps) for run in rs] for n, rs in runs.items()} \
+            if not args.env_only else {}
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}") from None
     for n in args.num_envs:
-        base = dict(overrides, **{"train.num_envs": n})
-        run = resolve(args.env, args.agent, 0, base, profile=args.preset)
-        env = envs.make(run.env, **run.env_options)
+        env = envs.make(runs[n][0].env, **runs[n][0].env_options)
         env_sps = env_rate(env, n, args.steps)
-        for variant in variants if not args.env_only else [{}]:
-            run = resolve(args.env, args.agent, 0, dict(base, **variant), profile=args.preset)
+        for i, (variant, run) in enumerate(zip(variants, runs[n])):
             row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
                        updates_per_step=run.train.updates_per_step,
                        batch_size=agents.get(args.agent).batch_size(run.agent_config), variant=variant,
                        env_sps=env_sps)
             if not args.env_only:
-                row.update(train_rate(run, args.steps))
+                row.update(train_rate(runners[n][i]))
                 row["train_over_env"] = row["train_sps"] / row["env_sps"]
             print(json.dumps(row), flush=True)
 

@@ -147,34 +147,26 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
             episode_return=jnp.zeros((n,), jnp.float32), pretrained=jnp.asarray(not has_pretrain),
         )
 
+    def update_into(state_metrics, sample, key):  # one update; its metrics join the step's mean
+        state, acc = state_metrics
+        state, m = agent.update(state, sample, key)
+        return state, jax.tree.map(lambda a, b: a + b / cfg.updates_per_step, acc, m)
+
     def updates(agent_state, replay, key):
-        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
-        if cfg.sample_together:
-            return updates_together(agent_state, replay, key, zeros)
-
-        def body(i, state_metrics):
-            state, acc = state_metrics
-            k_sample, k_update = jax.random.split(jax.random.fold_in(key, i))
-            state, m = agent.update(state, draw(replay, k_sample), k_update)
-            return state, jax.tree.map(lambda a, b: a + b / cfg.updates_per_step, acc, m)
-
-        return jax.lax.fori_loop(0, cfg.updates_per_step, body, (agent_state, zeros))
-
-    def updates_together(agent_state, replay, key, zeros):
+        start = (agent_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes))
         u = cfg.updates_per_step
+        if not cfg.sample_together:
+            def body(i, state_metrics):
+                k_sample, k_update = jax.random.split(jax.random.fold_in(key, i))
+                return update_into(state_metrics, draw(replay, k_sample), k_update)
+
+            return jax.lax.fori_loop(0, u, body, start)
         k_sample, k_update = jax.random.split(key)
         flat = rb.sample(replay, k_sample, u * batch, seq_len, cross)  # [L, U*B, ...]
         # [U, L, B, ...]: update i takes sequences i*B .. (i+1)*B - 1.
         batches = jax.tree.map(lambda x: jnp.swapaxes(x.reshape(x.shape[0], u, batch, *x.shape[2:]), 0, 1), flat)
-        batches = constrain(batches, 2)
-
-        def body(state_metrics, xs):
-            state, acc = state_metrics
-            sample, k = xs
-            state, m = agent.update(state, sample, k)
-            return (state, jax.tree.map(lambda a, b: a + b / u, acc, m)), None
-
-        return jax.lax.scan(body, (agent_state, zeros), (batches, jax.random.split(k_update, u)))[0]
+        xs = (constrain(batches, 2), jax.random.split(k_update, u))
+        return jax.lax.scan(lambda sm, x: (update_into(sm, *x), None), start, xs)[0]
 
     def one_step(carry: Carry, _):
         key, k_act, k_random, k_update = jax.random.split(carry.key, 4)
