@@ -131,6 +131,8 @@ def main(argv=None):
     p.add_argument("--oracle", action="store_true", help="also evaluate the scripted oracle")
     p.add_argument("--compile-cache", default=None)
     p.add_argument("--machine", default="", help="where the evaluations ran, for the page's header")
+    p.add_argument("--note", default="", help="a sentence about the runs (their checkpoints, what each column "
+                   "trained with), printed under the page's header")
     p.add_argument("--out", default="docs/stack_results.md")
     args = p.parse_args(argv)
     groups = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all,
@@ -152,7 +154,8 @@ def main(argv=None):
             f"{', ' + args.machine if args.machine else ''}). Cells are mean ± std over seeds of each seed's success rate "
             f"and mean return. The teacher column is RGB-Stacking's released state teachers; the SLAC report's columns "
             f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs are a separate column "
-            f"and are not the ones compared with the anchors.{no_plain}\n\n{body}\n\nRun folders: "
+            f"and are not the ones compared with the anchors.{no_plain}\n\n"
+            + (f"{args.note.strip()}\n\n" if args.note.strip() else "") + f"{body}\n\nRun folders: "
             + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items())
             + (f"; their evaluations: `{args.evals}`" if args.evals else "") + "\n")
     Path(args.out).write_text(text)

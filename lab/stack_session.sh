@@ -8,10 +8,13 @@
 #                    and 20 % with the open gripper around it (--env.held 0.2 --env.pregrasp 0.2)
 #   sac_nstep1:S     the sac job with 1-step returns (--agent.n_step 1)
 #   sac_no_ln:S      the sac job without LayerNorm in the critics (--agent.critic_layer_norm false)
+#   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
 # (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
-# triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals.
+# triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals. The evaluations run
+# at once; 11 of them (50 episodes each) took 84 s together on an H200, so leave BUDGET_S about
+# 100 s short of the call's limit.
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
 # later call on the same warm machine continues the run. The run folders come back in
@@ -32,8 +35,9 @@ for job in "${jobs[@]}"; do
     sac_curriculum) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2) ;;
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
+    sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
-    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_nstep1, sac_no_ln, tdmpc"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_nstep1, sac_no_ln, sac_stacked, tdmpc"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
@@ -48,15 +52,15 @@ for job in "${jobs[@]}"; do
   folders+=("${job%%:*}-s${job##*:}")
   echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
 done
-if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, the runs at once
+if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once, each taking GPU memory as needed
   for f in "${folders[@]}"; do
-    ( for k in 1 2 3 4 5; do
-        python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k --episodes "$EVAL_EPISODES" --json \
-          2>>"$out/eval-$f.log" | tail -n 1 >> "$out/evals-$f.jsonl"
-      done ) &
+    for k in 1 2 3 4 5; do
+      XLA_PYTHON_CLIENT_PREALLOCATE=false python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k \
+        --episodes "$EVAL_EPISODES" --json 2>>"$out/eval-$f.log" | tail -n 1 > "$out/eval-$f-$k.json" &
+    done
   done
   wait
-  for f in "${folders[@]}"; do cat "$out/evals-$f.jsonl" >> "$out/evals.jsonl"; rm "$out/evals-$f.jsonl"; done
+  for f in "${folders[@]}"; do cat "$out/eval-$f"-?.json >> "$out/evals.jsonl"; rm "$out/eval-$f"-?.json; done
 fi
 # One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
 du -sh "$runs"/*/* | sort -h | tail -n 8

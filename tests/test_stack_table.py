@@ -47,3 +47,20 @@ def test_results_read_from_eval_json_lines(tmp_path):
         look_up("z", 1, 5)
     with pytest.raises(SystemExit, match="has 5 episodes"):
         look_up("x", 1, 50)
+
+
+def test_page_from_evals_carries_the_note(tmp_path):
+    # The whole command: a page written from --evals alone, with the runs' note under its header.
+    import json
+
+    f = tmp_path / "evals.jsonl"
+    f.write_text("".join(json.dumps(dict(run_dir="c", changed_env_options={"triplet": k}, episodes=5,
+                                         success_rate=0.04 * k, return_mean=200.0)) + "\n"
+                         for k in stack_table.TRIPLETS))
+    out = tmp_path / "page.md"
+    stack_table.main(["--trained-on-1", "c", "--evals", str(f), "--episodes", "5", "--out", str(out),
+                      "--note", "Checkpoints at 5.12M env steps; c trained with a curriculum."])
+    text = out.read_text()
+    assert "\n\nCheckpoints at 5.12M env steps; c trained with a curriculum.\n\n| triplet |" in text
+    assert "| 5 | 20.0 (1 seed) | 200.0 (1 seed) |" in text
+    assert "Every run here trained with demonstration envs" not in text
