@@ -9,6 +9,13 @@
 #     and without --agent.cross_episodes, within BUDGET_S (300 s)
 #   slac_update_graphs: the whole update and the model update under three XLA CUDA-graph settings,
 #     within BUDGET_S (300 s)
+#   slac_batch_scaling: SLAC's whole update at 1, 2, 4 and 8 times the paper's batches (256 actor-critic
+#     and 32 model sequences), then the stack_pixels training program at 8, 32 and 64 envs with the
+#     updates per vectorised step held at 8 and the batches grown with the envs (so every setting
+#     samples the same sequences per env step), next to the random-action env, within BUDGET_S (400 s)
+#   tdmpc_stack_throughput: the TD-MPC stack gpu preset's training rate at 256 envs (64 updates of 512 per
+#     vectorised step) next to fewer, larger updates (16 of 2048) and a smaller planner (256 samples,
+#     4 iterations), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
 #   seed_convs: SLAC's encoder for 2 and 4 seeds vmapped, as a sweep runs it, against one seed
 #     (bench_seed_convs.py), within BUDGET_S (120 s)
 #   tdmpc_256, tdmpc_16, tdmpc_1: TD-MPC on cheetah_run at 256, 16 and 1 envs (64, 4 and 1 updates per
@@ -71,6 +78,27 @@ if [ "$phase" = slac_update_graphs ]; then  # the updates under XLA's CUDA-graph
     XLA_FLAGS="$flags" run $((limit / 3)) slac_update_graphs python3 experiments/bench_slac_update.py --dtypes float32 \
       --upsamples subpixel --steps 30  # each JSON line records its XLA_FLAGS
   done
+  exit 0
+fi
+if [ "$phase" = slac_batch_scaling ]; then
+  limit=${3:-400}
+  for k in 1 2 4 8; do
+    run $((limit / 8)) slac_batch_scaling python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
+      --updates update --steps 20 --agent.batch_size $((256 * k)) --agent.model_batch_size $((32 * k))
+  done
+  for k in 1 4 8; do  # 8 envs x k, the same sequences sampled per env step
+    run $((limit / 6)) slac_batch_scaling python3 experiments/bench_loop.py --env stack_pixels --agent slac --preset gpu \
+      --num-envs $((8 * k)) --steps 64 --agent.batch_size $((256 * k)) --agent.model_batch_size $((32 * k))
+  done
+  exit 0
+fi
+if [ "$phase" = tdmpc_stack_throughput ]; then
+  limit=${3:-400}
+  run $((limit * 2 / 3)) tdmpc_stack_throughput python3 experiments/bench_loop.py --env stack --agent tdmpc --preset gpu \
+    --num-envs 256 --steps 10 --variant train.updates_per_step=16,agent.batch_size=2048 \
+    --variant agent.num_samples=256,agent.num_elites=32,agent.iterations=4
+  run $((limit / 3)) tdmpc_stack_throughput python3 experiments/bench_loop.py --env stack --agent tdmpc --preset gpu \
+    --num-envs 1024 --steps 10 --train.updates_per_step 16 --agent.batch_size 2048
   exit 0
 fi
 if [ "$phase" = seed_convs ]; then
@@ -146,7 +174,7 @@ case $phase in
   slac_stack_timed) slac stack_pixels stack "${stack_curve[@]}" ;;
   slac_stack) slac_resumable slac_stack stack_pixels "${stack_curve[@]}" ;;
   shared_tdmpc) tdmpc 256 64; tdmpc 16 4 ;;
-  *) echo "unknown phase $phase: camera, throughput, tdmpc_1_throughput, slac_update_parts, slac_update_graphs," \
+  *) echo "unknown phase $phase: camera, throughput, tdmpc_1_throughput, slac_update_parts, slac_update_graphs, slac_batch_scaling, tdmpc_stack_throughput," \
        "seed_convs, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1, slac_cheetah, slac_stack, slac_cheetah_seeds," \
        "slac_cheetah_timed, slac_stack_timed, shared_sac_tdmpc, shared_slac_tdmpc, shared_tdmpc"; exit 2 ;;
 esac

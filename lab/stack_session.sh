@@ -6,6 +6,8 @@
 #   sac_triplet0:S   the same on every triplet (--env.triplet 0)
 #   sac_curriculum:S the same without demonstrations, starting 20 % of training episodes with red held
 #                    and 20 % with the open gripper around it (--env.held 0.2 --env.pregrasp 0.2)
+#   sac_curriculum3:S the same curriculum with a third start, 20 % of episodes with red held over blue
+#                    (--env.above 0.2)
 #   sac_nstep1:S     the sac job with 1-step returns (--agent.n_step 1)
 #   sac_no_ln:S      the sac job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
@@ -33,11 +35,12 @@ for job in "${jobs[@]}"; do
     sac) args=(--env stack --agent sac --preset gpu) ;;
     sac_triplet0) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
     sac_curriculum) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2) ;;
+    sac_curriculum3) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2) ;;
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
-    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_nstep1, sac_no_ln, sac_stacked, tdmpc"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi

@@ -154,6 +154,7 @@ def test_reset_deterministic_per_key_and_varied_across_keys():
     ({"sparse": "yes"}, "yes"), ({"bogus": 1}, "bogus"),
     ({"pregrasp": 1.5}, "1.5"), ({"pregrasp": -0.1}, "-0.1"), ({"pregrasp": True}, "True"),
     ({"held": "half"}, "half"), ({"pregrasp": 0.7, "held": 0.4}, "0.4"),
+    ({"above": 2}, "2"), ({"held": 0.5, "above": 0.6}, "above=0.6"),
 ])
 def test_bad_options_raise(options, bad):
     with pytest.raises(ValueError, match=bad) as err:
@@ -262,6 +263,35 @@ def test_pregrasp_and_held_starts_grasp_and_lift():
     assert np.all(grasped[:20, normal] == 0)
 
 
+def test_above_start_holds_red_over_blue_and_opening_stacks_it():
+    # Triplet 0, every episode an `above` start: red held over blue (stage 2) and at rest while the fingers
+    # stay closed; opening them and rising stacks red on blue in every env, whatever its triplet.
+    env = envs.make("stack", triplet=0, above=1.0, episode_steps=100)
+    n, steps = 16, 30
+    actions = np.zeros((steps, n, 5), np.float32)
+    actions[:5, :, 4] = 1.0  # closed
+    actions[5:, :, 4] = -1.0  # open
+    actions[17:25, :, 2] = 1.0  # up, once the fingers are open
+
+    @jax.jit
+    def rollout(keys, actions):
+        start = jax.vmap(env.reset)(keys)
+        return start, jax.lax.scan(lambda s, a: (lambda s: (s, (s.obs, s.metrics)))(envs.batch_step(env)(s, a)),
+                                   start, actions)[1]
+
+    start, (obs, metrics) = jax.device_get(rollout(jax.random.split(jax.random.PRNGKey(3), n), jnp.asarray(actions)))
+    assert len(set(start.info["triplet"].tolist())) >= 4
+    red, blue = start.obs[:, L.RED:L.RED + 3], start.obs[:, L.BLUE:L.BLUE + 3]
+    np.testing.assert_allclose(red[:, :2], blue[:, :2], atol=1e-6)  # over blue's centre
+    half = start.obs[:, L.HALF_EXTENTS]
+    gap = (red[:, 2] - half[:, 2]) - (blue[:, 2] + half[:, 8])  # red's bottom over blue's top
+    assert np.all(gap > 0.004) and np.all(gap < 0.026), gap
+    assert np.all(metrics["grasped"][:5] == 1) and np.all(metrics["stage"][:5] == 2)
+    assert np.all(metrics["success"][:5] == 0)  # not while the pads hold red
+    assert np.all(np.abs(obs[4][:, L.RED + 2] - red[:, 2]) < 1e-3)
+    assert np.all(metrics["success"][-1] == 1) and np.all(metrics["stage"][-1] == 4)
+
+
 def test_curriculum_off_by_default():
     _, reset = _default_env_and_reset()
     starts = [reset(k) for k in jax.random.split(jax.random.PRNGKey(1), 32)]
@@ -272,10 +302,11 @@ def test_curriculum_off_by_default():
 
 
 def test_eval_options_resets_the_curriculum():
-    train = {"triplet": 0, "pregrasp": 0.5, "held": 0.2, "sparse": True}
-    assert envs.eval_options("stack", train) == {"triplet": 0, "pregrasp": 0.0, "held": 0.0, "sparse": True}
+    train = {"triplet": 0, "pregrasp": 0.5, "held": 0.2, "above": 0.1, "sparse": True}
+    assert envs.eval_options("stack", train) == {"triplet": 0, "pregrasp": 0.0, "held": 0.0, "above": 0.0,
+                                                 "sparse": True}
     assert envs.eval_options("stack_pixels", {"size": 32, "pregrasp": 1.0}) == {"size": 32, "pregrasp": 0.0}
-    assert set(envs.training_only("stack")) == {"pregrasp", "held"}
+    assert set(envs.training_only("stack")) == {"pregrasp", "held", "above"}
     assert envs.eval_options("cheetah_run", {"episode_steps": 10}) == {"episode_steps": 10}
     assert envs.make("stack", **envs.eval_options("stack", train)).unwrapped.pregrasp == 0.0
     with pytest.raises(ValueError, match="unknown env"):

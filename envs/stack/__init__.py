@@ -59,7 +59,9 @@ envs.eval_options): `pregrasp` is the probability that an episode starts with
 the TCP at red's grasp point, the finger axis on red's grasp axis and each pad
 7 mm from red's grasp face, so closing the fingers grasps red; `held` is the
 probability that it starts with red 1-5 cm above the table, pinched between
-the pads with the fingers commanded closed. Both starts are drawn per episode
+the pads with the fingers commanded closed; `above` is the probability that it
+starts with that grasp over blue's centre, red's bottom 0.5-2.5 cm above blue's
+top, so that opening the fingers stacks red. The starts are drawn per episode
 in reset with jax.random, at rest (held: within 0.1 mm of its equilibrium),
 and work under any triplet. Their sum is at most 1.
 
@@ -105,7 +107,7 @@ from envs import core
 TRIPLET_CHOICES = (0, 1, 2, 3, 4, 5)
 # Options that only shape training (a curriculum over initial states); evaluation runs them at their
 # defaults, which are the true task. See envs.eval_options.
-TRAINING_ONLY = ("pregrasp", "held")
+TRAINING_ONLY = ("pregrasp", "held", "above")
 
 OPTION_DOCS = {
     "triplet": "Which RGB-Stacking triplet of red / green / blue objects to stack (shapes in envs.stack); "
@@ -115,7 +117,10 @@ OPTION_DOCS = {
     "pregrasp": "Training only: probability that an episode starts with the open gripper around red, ready to "
                 "close on it (curriculum; evaluation uses 0).",
     "held": "Training only: probability that an episode starts with red lifted in the closed gripper "
-            "(curriculum; evaluation uses 0); pregrasp + held <= 1.",
+            "(curriculum; evaluation uses 0).",
+    "above": "Training only: probability that an episode starts with red in the closed gripper over blue, "
+             "0.5-2.5 cm above it, so that opening the fingers stacks it (curriculum; evaluation uses 0); "
+             "pregrasp + held + above <= 1.",
 }
 
 
@@ -125,7 +130,8 @@ def _probability(name: str, value) -> float:
     return float(value)
 
 
-def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0):
+def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
+         above: float = 0.0):
     """The wrapped stacking env (20 Hz control, no action repeat)."""
     if triplet not in TRIPLET_CHOICES or isinstance(triplet, bool):
         raise ValueError(f"env.triplet={triplet!r} is not valid; valid choices: {', '.join(map(str, TRIPLET_CHOICES))} "
@@ -134,11 +140,11 @@ def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregr
         raise ValueError(f"env.episode_steps={episode_steps!r} is not valid; valid choices: an integer >= 1")
     if not isinstance(sparse, bool):
         raise ValueError(f"env.sparse={sparse!r} is not valid; valid choices: True, False")
-    pregrasp, held = _probability("pregrasp", pregrasp), _probability("held", held)
-    if pregrasp + held > 1.0:
-        raise ValueError(f"env.pregrasp={pregrasp!r} plus env.held={held!r} is more than 1; "
+    pregrasp, held, above = _probability("pregrasp", pregrasp), _probability("held", held), _probability("above", above)
+    if pregrasp + held + above > 1.0:
+        raise ValueError(f"env.pregrasp={pregrasp!r} plus env.held={held!r} plus env.above={above!r} is more than 1; "
                          "valid choices: probabilities whose sum is at most 1")
     from envs.stack.task import StackEnv
 
-    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held)
+    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held, above=above)
     return core.wrap(env, episode_length=episode_steps, action_repeat=1)

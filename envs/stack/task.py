@@ -54,18 +54,19 @@ class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-                 timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6, cone: str = "pyramidal",
+                 above: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6, cone: str = "pyramidal",
                  impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
         """Physics arguments are for experiments; `envs.stack.make` uses the defaults.
 
         triplet 0 draws one of the five triplets per episode (envs.stack.mixture);
-        `pregrasp` and `held` are the probabilities of the curriculum's starts
-        (see `reset`).
+        `pregrasp`, `held` and `above` are the probabilities of the curriculum's
+        starts (see `reset`).
         """
         self.triplet = triplet
         self.sparse = sparse
         self.pregrasp = float(pregrasp)
         self.held = float(held)
+        self.above = float(above)
         physics = (timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
         # The triplets an episode can draw (info["triplet"] is one of them; its position here indexes the tables).
         self.triplet_ids = tuple(TRIPLETS) if triplet == 0 else (triplet,)
@@ -134,7 +135,10 @@ class StackEnv:
             between the pads, which press HELD_DEPTH into its grasp faces, the
             fingers commanded closed and the gantry's z target above the TCP by
             the sag that red's weight causes: the grasp that closing and
-            lifting end in, near its equilibrium.
+            lifting end in, near its equilibrium;
+          * above (probability `self.above`): the same grasp with red over
+            blue's centre, its bottom 0.5-2.5 cm above blue's top: what carrying
+            red to blue ends in, so that opening the fingers stacks it.
         Keys of the triplet and the starts are folded off `key`, so for one
         triplet with both probabilities 0 a key gives the same state as before
         the curriculum existed.
@@ -166,12 +170,17 @@ class StackEnv:
         fingers = jnp.full((2,), scene.FINGER_MAX)
         finger_ctrl = fingers
         tcp_ctrl = tcp
-        if self.pregrasp > 0 or self.held > 0:
+        if self.pregrasp > 0 or self.held > 0 or self.above > 0:
             u = jax.random.uniform(k_start)
-            held = u < self.held
+            lifted = jax.random.uniform(k_lift, minval=0.01, maxval=0.05)
+            above = u >= 1.0 - self.above  # the top of [0, 1), apart from held and pregrasp at its bottom
+            over_blue = (z[2] + half[2, 2]) + half[0, 2] + 0.5 * lifted  # red's bottom 0.5-2.5 cm over blue's top
+            xy = xy.at[0].set(jnp.where(above, xy[2], xy[0]))
+            z = z.at[0].set(jnp.where(above, over_blue, z[0]))
+            held = (u < self.held) | above  # above is a held grasp, moved over blue
             pregrasp = (u >= self.held) & (u < self.held + self.pregrasp)
             near_red = held | pregrasp
-            z = z.at[0].add(jnp.where(held, jax.random.uniform(k_lift, minval=0.01, maxval=0.05), 0.0))
+            z = z.at[0].add(jnp.where(held & ~above, lifted, 0.0))
             grasp_tcp = jnp.stack([xy[0, 0], xy[0, 1], jnp.maximum(z[0], scene.WORKSPACE_LO[2])])
             tcp = jnp.where(near_red, grasp_tcp, tcp)
             # Two-finger grasps are symmetric under pi: the wrist turns at most pi/2.
