@@ -78,7 +78,7 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int, length: int, cro
         mask = jnp.broadcast_to((first[..., -1:] == 0) | (length == 1), first.shape)
     else:
         inside = jnp.cumsum(first[..., 1:] > 0, axis=-1) == 0
-        mask = jnp.concatenate([jnp.ones_like(inside[..., :1]), inside], axis=-1)
+        mask = jnp.concatenate([jnp.ones(first.shape[:-1] + (1,), bool), inside], axis=-1)
     mask = mask & (state.size >= length)
     full = mask.all(-1)  # [C, B]
     pick = jnp.argmax(full, axis=0)  # first full candidate, else candidate 0

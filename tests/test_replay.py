@@ -59,6 +59,18 @@ def test_partial_mask_when_no_full_sequence_fits():
     np.testing.assert_array_equal(mask[2] == 0, (first[1:3] > 0).any(0))
 
 
+def test_single_step_samples_have_a_mask_row():
+    # Length-1 samples (single transitions) carry a [1, B] mask like any other length: ones once a row is
+    # written, whatever the episode starts, zeros on an empty buffer.
+    state = _fill(capacity=16, num_envs=2, steps=9, episode_len=3)
+    for cross in (False, True):
+        batch = rb.sample(state, jax.random.PRNGKey(2), 32, 1, cross)
+        assert batch["mask"].shape == (1, 32) and batch["obs"].shape == (1, 32)
+        assert np.all(np.asarray(batch["mask"]) == 1)
+    empty = rb.init(dict(obs=jnp.zeros(()), first=jnp.zeros(())), 4, 2)
+    assert float(rb.sample(empty, jax.random.PRNGKey(0), 8, 1)["mask"].sum()) == 0.0
+
+
 def test_empty_buffer_gives_zero_mask():
     state = _fill(capacity=8, num_envs=2, steps=1, episode_len=10)
     batch = rb.sample(state, jax.random.PRNGKey(0), 8, 2)

@@ -83,6 +83,7 @@ class Agent:
 _REGISTRY = {
     "sac": "jaxrl_stack.agents.sac",
     "sac_asym": "jaxrl_stack.agents.sac_asym",
+    "dagger": "jaxrl_stack.agents.dagger",
     "tdmpc": "jaxrl_stack.agents.tdmpc",
     "slac": "jaxrl_stack.agents.slac",
     "oracle": "jaxrl_stack.agents.oracle",

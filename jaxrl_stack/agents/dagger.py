@@ -1,0 +1,177 @@
+"""DAgger from the scripted oracle: a policy on the cameras (or on the state) that imitates the stacking
+oracle on the states it visits itself.
+
+What sees what, for an observation {"pixels": uint8 [H, W, C], "state": float32 [D]} (stack_pixels with
+env.include_state=true), or a flat state observation (stack):
+
+    policy (acting, evaluation,   obs["pixels"] only, through networks.ConvEncoder (SLAC's encoder) and
+    its training input)           an MLP; on the stack env, the state through the MLP alone
+    teacher (training labels)     obs["state"]: envs.stack.oracle.policy, the scripted oracle, a pure
+                                  function of the state that stacks every triplet
+
+Ross, Gordon and Bagnell 2011 ("A Reduction of Imitation Learning and Structured Prediction to No-Regret
+Online Learning"): the policy acts, every visited state goes to the replay, and each update regresses the
+policy's action tanh(mu(x)) onto the oracle's action at the same states (mean squared error over the
+five action dimensions). The oracle is closed-loop and stateless, so it labels any state, including
+the learner's mistakes; that is what lets the learner recover from them, where cloning the oracle's own
+trajectories alone would not. The loop's `train.demo_envs` lets the first envs act with the oracle, the
+mixture (beta) of the original algorithm. In updates, the images are shifted at random by up to `shift`
+pixels (DrQ's augmentation), as in sac_asym.
+
+Exploration (`noise`) adds Gaussian noise to the policy's action while training, which widens the
+states the oracle labels. Evaluation acts with the policy alone.
+
+Documented exception to "an agent never imports an env": the teacher is the stack env's oracle, whose
+maths lives with that env (envs/stack/oracle.py), as for the `oracle` agent.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from envs.stack import layout
+from envs.stack.oracle import policy as oracle_policy
+from jaxrl_stack.agents import Agent, sac
+from jaxrl_stack.agents.sac_asym import random_shift
+from jaxrl_stack.agents.slac import CONV_DTYPES, model_images
+from jaxrl_stack.networks import MLP, ConvEncoder
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    lr: float = 3e-4
+    """Adam learning rate of the policy."""
+    batch_size: int = 256
+    """States per update."""
+    hidden: tuple = (256, 256)
+    """Hidden widths of the policy MLP (after the encoder on pixels)."""
+    noise: float = 0.1
+    """Std of the Gaussian noise added to the policy's action while training (clipped to [-1, 1]); 0: none."""
+    obs_norm: bool = True
+    """On a state observation: standardise it by running statistics of the replayed states (as sac)."""
+    base_depth: int = 32
+    """Channels of the encoder's first conv, doubled at each stride-2 stage (pixels only)."""
+    feature_size: int = 256
+    """Width of the encoder's output, the MLP's input (pixels only)."""
+    shift: int = 4
+    """Random shift of the images in updates, up to this many pixels each way (DrQ); 0: off."""
+    conv_dtype: str = "float32"
+    """Compute type of the encoder's convolutions, float32 or bfloat16."""
+
+    def __post_init__(self):
+        if self.conv_dtype not in CONV_DTYPES:
+            raise ValueError(f"agent.conv_dtype={self.conv_dtype!r} is not valid; valid: {', '.join(CONV_DTYPES)}")
+        if isinstance(self.shift, bool) or not isinstance(self.shift, int) or self.shift < 0:
+            raise ValueError(f"agent.shift={self.shift!r} is not valid; valid choices: an integer >= 0")
+        if not self.noise >= 0:
+            raise ValueError(f"agent.noise={self.noise!r} is not valid; valid choices: a number >= 0")
+
+
+@struct.dataclass
+class AgentState:
+    policy: Any
+    opt: Any
+    step: jax.Array
+    obs_stats: Any  # sac's running statistics on a state observation with obs_norm, else None
+    config: Config = struct.field(pytree_node=False)
+    spec: Any = struct.field(pytree_node=False)
+
+
+class PixelPolicy(nn.Module):
+    """Images [..., H, W, C] in [0, 1] -> pre-tanh action: the conv encoder, then the MLP."""
+
+    encoder: ConvEncoder
+    head: MLP
+
+    def __call__(self, images):
+        return self.head(self.encoder(images))
+
+
+def network(config: Config, spec) -> nn.Module:
+    head = MLP(tuple(config.hidden), spec.action_size)
+    if not spec.has_pixels:
+        return head
+    return PixelPolicy(ConvEncoder(config.base_depth, config.feature_size, dtype=CONV_DTYPES[config.conv_dtype]),
+                       head)
+
+
+def _state_of(obs):
+    return obs["state"] if isinstance(obs, dict) else obs
+
+
+def policy_input(state: AgentState, obs, key=None):
+    """What the policy reads of a batched observation: the images (shifted when key is given) on a pixel env,
+    else the standardised state."""
+    if state.spec.has_pixels:
+        images = model_images(obs["pixels"], state.spec)
+        return images if key is None else random_shift(images, key, state.config.shift)
+    return sac.normalize(state.obs_stats, sac.state_obs(obs))
+
+
+def init(key, spec, config: Config) -> AgentState:
+    state_spec = _state_of(spec.obs)
+    size = state_spec.shape[-1] if state_spec is not None else None
+    if size != layout.OBS_SIZE or spec.action_size != 5:
+        raise ValueError(f"agent dagger learns from the stack oracle, which needs the stack env's state "
+                         f"({layout.OBS_SIZE} floats, 5 actions), got state size {size} and {spec.action_size} "
+                         "actions; valid envs: stack, stack_pixels with env.include_state=true")
+    net = network(config, spec)
+    if spec.has_pixels:
+        example = model_images(jnp.zeros((1,) + spec.obs["pixels"].shape, jnp.uint8), spec)
+        stats = None
+    else:
+        example = jnp.zeros((1, size))
+        stats = sac.init_stats(config, size)
+    params = net.init(key, example)
+    return AgentState(policy=params, opt=optax.adam(config.lr).init(params), step=jnp.zeros((), jnp.int32),
+                      obs_stats=stats, config=config, spec=spec)
+
+
+def act(state: AgentState, carry, obs, first, key, explore: bool):
+    """tanh of the policy's output on what it reads (policy_input); Gaussian noise added when exploring."""
+    action = jnp.tanh(network(state.config, state.spec).apply(state.policy, policy_input(state, obs)))
+    if explore and state.config.noise > 0:
+        action = jnp.clip(action + state.config.noise * jax.random.normal(key, action.shape), -1.0, 1.0)
+    return action, carry
+
+
+def loss(params, state: AgentState, inputs, labels, weight):
+    """Weighted mean over the batch of the squared error between tanh(policy) and the oracle's actions."""
+    action = jnp.tanh(network(state.config, state.spec).apply(params, inputs))
+    err = jnp.sum((action - labels) ** 2, -1)
+    return jnp.sum(weight * err) / jnp.maximum(jnp.sum(weight), 1.0), action
+
+
+def update(state: AgentState, batch, key):
+    """One Adam step on the imitation loss at a replayed batch of states (rows [0] of length-1 samples)."""
+    cfg = state.config
+    obs = jax.tree.map(lambda x: x[0], batch["obs"])
+    weight = batch["mask"][0]
+    states = sac.state_obs(_state_of(obs))
+    labels = jax.vmap(oracle_policy)(states)
+    if not state.spec.has_pixels:
+        state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
+    inputs = policy_input(state, obs, key if state.spec.has_pixels else None)
+    (value, action), grads = jax.value_and_grad(loss, has_aux=True)(state.policy, state, inputs, labels, weight)
+    updates, opt = optax.adam(cfg.lr).update(grads, state.opt, state.policy)
+    agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(labels[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
+    state = state.replace(policy=optax.apply_updates(state.policy, updates), opt=opt, step=state.step + 1)
+    return state, dict(imitation_loss=value, gripper_agreement=agree, grad_norm=optax.tree.norm(grads))
+
+
+def sequence_length(config: Config) -> int:
+    return 1
+
+
+def batch_size(config: Config) -> int:
+    return config.batch_size
+
+
+AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
+              batch_size=batch_size, needs_state=True)

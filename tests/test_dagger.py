@@ -1,0 +1,122 @@
+"""DAgger from the stack oracle: a policy that reads pixels only, labels that are the oracle on the state,
+an update that imitates them, and one trace of the pixel training program."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.stack import layout
+from envs.stack.oracle import policy as oracle_policy
+from jaxrl_stack import agents, cli, train
+from jaxrl_stack.agents import dagger
+from jaxrl_stack.config import ConfigError, resolve
+
+SIZE = 16
+PIXEL_SPEC = envs.EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((SIZE, SIZE, 3), jnp.uint8),
+                               "state": jax.ShapeDtypeStruct((layout.OBS_SIZE,), jnp.float32)},
+                          action_size=5, episode_length=10, action_repeat=1)
+PIXEL_CFG = dagger.Config(base_depth=4, feature_size=16, hidden=(16,), batch_size=8, shift=2)
+act = jax.jit(dagger.act, static_argnums=5)
+update = jax.jit(dagger.update)
+
+
+@pytest.fixture(scope="module")
+def stack_states():
+    """64 states of the stack env: resets and a few random steps, so the oracle is in several phases."""
+    env = envs.make("stack", episode_steps=50)
+
+    @jax.jit
+    def states(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, 16))
+
+        def step(s, k):
+            s = envs.batch_step(env)(s, jax.random.uniform(k, (16, 5), minval=-1, maxval=1))
+            return s, s.obs
+
+        return jnp.concatenate([s.obs[None], jax.lax.scan(step, s, jax.random.split(key, 3))[1]]).reshape(64, -1)
+
+    return states(jax.random.PRNGKey(0))
+
+
+def test_the_policy_reads_the_pixels_and_never_the_state(stack_states):
+    state = jax.jit(lambda k: dagger.init(k, PIXEL_SPEC, PIXEL_CFG))(jax.random.PRNGKey(0))
+    pixels = jax.random.randint(jax.random.PRNGKey(1), (3, SIZE, SIZE, 3), 0, 256).astype(jnp.uint8)
+    obs = {"pixels": pixels, "state": stack_states[:3]}
+    garbage = dict(obs, state=jnp.full_like(obs["state"], jnp.nan))
+    key = jax.random.PRNGKey(5)
+    for explore in (True, False):
+        a, _ = act(state, (), obs, jnp.ones(3), key, explore)
+        b, _ = act(state, (), garbage, jnp.ones(3), key, explore)
+        c, _ = act(state, (), {"pixels": pixels}, jnp.ones(3), key, explore)
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
+    moved, _ = act(state, (), dict(obs, pixels=jnp.roll(pixels, 5, axis=2)), jnp.ones(3), key, False)
+    assert not np.allclose(moved, act(state, (), obs, jnp.ones(3), key, False)[0])
+    params = state.policy["params"]
+    assert set(params) == {"encoder", "head"}
+    assert params["encoder"]["Conv_0"]["kernel"].shape == (5, 5, 3, PIXEL_CFG.base_depth)
+
+
+def test_updates_imitate_the_oracle_on_the_state_and_skip_masked_rows(stack_states):
+    # The state policy, 150 updates on one batch of 64 stack states: its actions move onto the oracle's at
+    # those states. Rows with mask 0 carry a state whose label would be different; they change nothing.
+    spec = envs.spec(envs.make("stack"))
+    cfg = dagger.Config(hidden=(64, 64), batch_size=64, lr=3e-3, noise=0.0)
+    state0 = jax.jit(lambda k: dagger.init(k, spec, cfg))(jax.random.PRNGKey(0))
+    labels = jax.vmap(oracle_policy)(stack_states)
+    assert float(jnp.std(labels, 0).max()) > 0.3  # the labels differ from state to state
+
+    def batch(mask):
+        return dict(obs=stack_states[None], action=jnp.zeros((1, 64, 5)), mask=mask[None])
+
+    @jax.jit
+    def train(state, mask):
+        return jax.lax.fori_loop(0, 150, lambda i, s: dagger.update(s, batch(mask), jax.random.PRNGKey(i))[0], state)
+
+    def error(state):
+        action, _ = dagger.act(state, (), stack_states, jnp.zeros(64), None, False)
+        return float(jnp.mean(jnp.sum((action - labels) ** 2, -1)))
+
+    trained = train(state0, jnp.ones(64))
+    assert error(trained) < 0.25 * error(state0), (error(state0), error(trained))
+    # Half the rows masked out, and their states replaced: the same parameters as on those rows' absence.
+    keep = jnp.arange(64) < 32
+    scrambled = jnp.where(keep[:, None], stack_states, stack_states[::-1])
+    a = update(state0, dict(obs=scrambled[None], action=jnp.zeros((1, 64, 5)), mask=keep[None].astype(jnp.float32)),
+               jax.random.PRNGKey(0))[0]
+    b = update(state0, dict(obs=stack_states[None], action=jnp.zeros((1, 64, 5)),
+                            mask=keep[None].astype(jnp.float32)), jax.random.PRNGKey(0))[0]
+    for x, y in zip(jax.tree.leaves(a.policy), jax.tree.leaves(b.policy)):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
+
+
+def test_an_env_without_the_stack_state_is_a_one_line_error():
+    with pytest.raises(ConfigError, match="agent dagger learns from the stack oracle"):
+        resolve("cheetah_run", "dagger", profile="cpu")
+    with pytest.raises(ConfigError, match="include_state"):
+        resolve("stack_pixels", "dagger", overrides={"env.include_state": False}, profile="cpu")
+
+
+def test_pixel_training_is_one_trace(monkeypatch):
+    # The stack_pixels training program, traced (not compiled): the update is traced once when the program is
+    # built (the shapes of its metrics) and once inside the chunk.
+    traces = []
+
+    def counted(state, batch, key):
+        traces.append(batch["obs"]["pixels"].shape)
+        return dagger.update(state, batch, key)
+
+    get = agents.get
+    monkeypatch.setattr(agents, "get", lambda name: dataclasses.replace(get(name), update=counted)
+                        if name == "dagger" else get(name))
+    run = resolve("stack_pixels", "dagger", profile="cpu", overrides={
+        "env.size": SIZE, "env.episode_steps": 8, "train.num_envs": 2, "train.total_steps": 32,
+        "train.warmup_steps": 16, "train.eval_every": 16, "agent.base_depth": 4, "agent.feature_size": 8,
+        "agent.hidden": (8,), "agent.batch_size": 8})
+    program = train.build(run)[3]
+    jax.jit(program.chunk).lower(jax.eval_shape(program.init, jax.random.PRNGKey(0)))
+    assert traces == [(1, 8) + envs.spec(envs.make("stack_pixels", size=SIZE)).obs["pixels"].shape] * 2
