@@ -12,6 +12,8 @@
 #   sac_no_ln:S      the sac job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
+#   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
+#   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB)
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
 # (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
 # triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals. The evaluations run
@@ -40,7 +42,9 @@ for job in "${jobs[@]}"; do
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
-    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc"; exit 2 ;;
+    dagger) args=(--env stack --agent dagger --preset gpu) ;;
+    dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
+    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, dagger, dagger_pixels"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi

@@ -56,7 +56,7 @@ def test_shipped_presets_name_only_real_options():
     """Every entry of every shipped preset is an option of its agent, env or the loop."""
     train = {f.name for f in dataclasses.fields(TrainConfig)}
     files = sorted(p for p in config.presets_dir().iterdir() if p.name.endswith(".toml"))
-    assert [p.name for p in files] == ["sac.toml", "sac_asym.toml", "slac.toml", "tdmpc.toml"]
+    assert [p.name for p in files] == ["dagger.toml", "sac.toml", "sac_asym.toml", "slac.toml", "tdmpc.toml"]
     for path in files:
         agent = path.name[:-len(".toml")]
         fields = {f.name for f in dataclasses.fields(agents.get(agent).Config)}
