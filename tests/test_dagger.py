@@ -25,20 +25,10 @@ update = jax.jit(dagger.update)
 
 @pytest.fixture(scope="module")
 def stack_states():
-    """64 states of the stack env: resets and a few random steps, so the oracle is in several phases."""
-    env = envs.make("stack", episode_steps=50)
-
-    @jax.jit
-    def states(key):
-        s = jax.vmap(env.reset)(jax.random.split(key, 16))
-
-        def step(s, k):
-            s = envs.batch_step(env)(s, jax.random.uniform(k, (16, 5), minval=-1, maxval=1))
-            return s, s.obs
-
-        return jnp.concatenate([s.obs[None], jax.lax.scan(step, s, jax.random.split(key, 3))[1]]).reshape(64, -1)
-
-    return states(jax.random.PRNGKey(0))
+    """64 reset states of the stack env, a third of them with red held and a third with the gripper around red,
+    so the oracle's labels come from three of its phases (approach, close, lift)."""
+    env = envs.make("stack", held=0.33, pregrasp=0.33)
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 64)).obs
 
 
 def test_the_policy_reads_the_pixels_and_never_the_state(stack_states):

@@ -182,29 +182,36 @@ def test_oracle_agent_contract():
 MIX_ENVS = 32
 MIX_EPISODE = 24  # steps per episode: every env auto-resets at step MIX_EPISODE
 MIX_STEPS = MIX_EPISODE + 2
-PREGRASP, HELD = 0.5, 0.25
+PREGRASP, HELD, ABOVE = 0.4, 0.2, 0.2
+OPEN_AT, RISE = 3, slice(12, 20)  # above starts: open the fingers from this step, then rise
 
 
 @functools.lru_cache(maxsize=None)
 def _mixture():
-    """Triplet 0 with both curriculum starts, 32 envs: close the fingers for 10 steps, lift for 10, then hold."""
-    env = envs.make("stack", triplet=0, pregrasp=PREGRASP, held=HELD, episode_steps=MIX_EPISODE)
+    """Triplet 0 with the three curriculum starts, 32 envs: close the fingers for 10 steps, lift for 10, then
+    hold; envs that start with red over blue instead open the fingers from step OPEN_AT and rise during RISE."""
+    env = envs.make("stack", triplet=0, pregrasp=PREGRASP, held=HELD, above=ABOVE, episode_steps=MIX_EPISODE)
     actions = np.zeros((MIX_STEPS, MIX_ENVS, 5), np.float32)
     actions[..., 4] = 1.0
     actions[10:20, :, 2] = 1.0
+    release = actions.copy()
+    release[OPEN_AT:, :, 4] = -1.0
+    release[:, :, 2] = 0.0
+    release[RISE, :, 2] = 1.0
 
     @jax.jit
-    def rollout(keys, actions):
+    def rollout(keys, actions, release):
         start = jax.vmap(env.reset)(keys)
+        over_blue = jnp.linalg.norm(start.obs[:, L.RED:L.RED + 2] - start.obs[:, L.BLUE:L.BLUE + 2], axis=1) < 1e-5
 
         def body(s, a):
-            s = envs.batch_step(env)(s, a)
+            s = envs.batch_step(env)(s, jnp.where(over_blue[:, None], a[1], a[0]))
             return s, (s.obs, s.metrics, s.info["triplet"], s.info["first"])
 
-        return start, jax.lax.scan(body, start, actions)[1]
+        return start, jax.lax.scan(body, start, (actions, release))[1]
 
     start, (obs, metrics, triplet, first) = jax.device_get(
-        rollout(jax.random.split(jax.random.PRNGKey(0), MIX_ENVS), jnp.asarray(actions)))
+        rollout(jax.random.split(jax.random.PRNGKey(0), MIX_ENVS), jnp.asarray(actions), jnp.asarray(release)))
     return start, obs, metrics, triplet, first
 
 
@@ -213,7 +220,7 @@ def _half_extents(triplets):
 
 
 def _start_kinds(start):
-    """Which envs start in the pregrasp and held poses, read off the physical state."""
+    """Which envs start in the pregrasp, held and above poses, read off the physical state."""
     obs = start.obs
     red_half = obs[:, L.HALF_EXTENTS][:, :3]
     yaw = np.arctan2(obs[:, L.YAW_SIN], obs[:, L.YAW_COS])
@@ -223,8 +230,9 @@ def _start_kinds(start):
     centred = np.linalg.norm(obs[:, L.RED_FROM_TCP], axis=1) < 1e-3  # TCP at red's centre
     opening = obs[:, L.OPENING]
     pregrasp = aligned & centred & np.isclose(opening, 2 * (red_half[:, 0] + PREGRASP_CLEARANCE), atol=1e-5)
-    held = aligned & centred & np.isclose(opening, 2 * (red_half[:, 0] - HELD_DEPTH), atol=1e-5)
-    return pregrasp, held
+    grasp = aligned & centred & np.isclose(opening, 2 * (red_half[:, 0] - HELD_DEPTH), atol=1e-5)
+    over_blue = np.linalg.norm(obs[:, L.RED:L.RED + 2] - obs[:, L.BLUE:L.BLUE + 2], axis=1) < 1e-5
+    return pregrasp, grasp & ~over_blue, grasp & over_blue
 
 
 def test_triplet_0_draws_every_triplet_and_redraws_per_episode():
@@ -243,10 +251,11 @@ def test_triplet_0_draws_every_triplet_and_redraws_per_episode():
 
 def test_pregrasp_and_held_starts_grasp_and_lift():
     start, obs, metrics, _, _ = _mixture()
-    pregrasp, held = _start_kinds(start)
-    normal = ~pregrasp & ~held
+    pregrasp, held, above = _start_kinds(start)
+    normal = ~pregrasp & ~held & ~above
     # Drawn with the set probabilities (binomial bounds of about +-3 standard deviations).
-    assert 7 <= pregrasp.sum() <= 25 and 2 <= held.sum() <= 15, (pregrasp.sum(), held.sum())
+    assert 5 <= pregrasp.sum() <= 21 and 1 <= held.sum() <= 13 and 1 <= above.sum() <= 13 and normal.any(), (
+        pregrasp.sum(), held.sum(), above.sum())
     tcp_z = start.obs[:, 2]
     assert np.all(tcp_z[normal] >= 0.12) and np.all(start.obs[normal, L.OPENING] > 0.0849)
     red_z0 = start.obs[:, L.RED + 2]
@@ -264,40 +273,28 @@ def test_pregrasp_and_held_starts_grasp_and_lift():
 
 
 def test_above_start_holds_red_over_blue_and_opening_stacks_it():
-    # Triplet 0, every episode an `above` start: red held over blue (stage 2) and at rest while the fingers
-    # stay closed; opening them and rising stacks red on blue in every env, whatever its triplet.
-    env = envs.make("stack", triplet=0, above=1.0, episode_steps=100)
-    n, steps = 16, 30
-    actions = np.zeros((steps, n, 5), np.float32)
-    actions[:5, :, 4] = 1.0  # closed
-    actions[5:, :, 4] = -1.0  # open
-    actions[17:25, :, 2] = 1.0  # up, once the fingers are open
-
-    @jax.jit
-    def rollout(keys, actions):
-        start = jax.vmap(env.reset)(keys)
-        return start, jax.lax.scan(lambda s, a: (lambda s: (s, (s.obs, s.metrics)))(envs.batch_step(env)(s, a)),
-                                   start, actions)[1]
-
-    start, (obs, metrics) = jax.device_get(rollout(jax.random.split(jax.random.PRNGKey(3), n), jnp.asarray(actions)))
-    assert len(set(start.info["triplet"].tolist())) >= 4
-    red, blue = start.obs[:, L.RED:L.RED + 3], start.obs[:, L.BLUE:L.BLUE + 3]
-    np.testing.assert_allclose(red[:, :2], blue[:, :2], atol=1e-6)  # over blue's centre
-    half = start.obs[:, L.HALF_EXTENTS]
+    # Red held over blue's centre (stage 2), at rest while the fingers stay closed; opening them and rising
+    # stacks red on blue in every such env, whatever its triplet.
+    start, obs, metrics, triplet, _ = _mixture()
+    _, _, above = _start_kinds(start)
+    assert len(set(start.info["triplet"][above].tolist())) >= 2
+    red, blue, half = start.obs[above, L.RED:L.RED + 3], start.obs[above, L.BLUE:L.BLUE + 3], start.obs[above, L.HALF_EXTENTS]
     gap = (red[:, 2] - half[:, 2]) - (blue[:, 2] + half[:, 8])  # red's bottom over blue's top
     assert np.all(gap > 0.004) and np.all(gap < 0.026), gap
-    assert np.all(metrics["grasped"][:5] == 1) and np.all(metrics["stage"][:5] == 2)
-    assert np.all(metrics["success"][:5] == 0)  # not while the pads hold red
-    assert np.all(np.abs(obs[4][:, L.RED + 2] - red[:, 2]) < 1e-3)
-    assert np.all(metrics["success"][-1] == 1) and np.all(metrics["stage"][-1] == 4)
+    m = {k: v[:, above] for k, v in metrics.items()}
+    assert np.all(m["grasped"][:OPEN_AT] == 1) and np.all(m["stage"][:OPEN_AT] == 2)
+    assert np.all(m["success"][:OPEN_AT] == 0)  # not while the pads hold red
+    assert np.all(np.abs(obs[OPEN_AT - 1][above, L.RED + 2] - red[:, 2]) < 1e-3)
+    end = RISE.stop + 2  # still in the first episode (MIX_EPISODE steps)
+    assert np.all(m["success"][end] == 1) and np.all(m["stage"][end] == 4), (m["success"][end], m["stage"][end])
 
 
 def test_curriculum_off_by_default():
     _, reset = _default_env_and_reset()
     starts = [reset(k) for k in jax.random.split(jax.random.PRNGKey(1), 32)]
     start = jax.device_get(jax.tree.map(lambda *x: jnp.stack(x), *starts))
-    pregrasp, held = _start_kinds(start)
-    assert not pregrasp.any() and not held.any()
+    pregrasp, held, above = _start_kinds(start)
+    assert not pregrasp.any() and not held.any() and not above.any()
     assert np.all(start.obs[:, 2] >= 0.12) and np.all(start.obs[:, L.OPENING] > 0.0849)
 
 
