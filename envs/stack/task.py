@@ -54,8 +54,8 @@ class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-                 above: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6, cone: str = "pyramidal",
-                 impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
+                 above: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
+                 cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
         """Physics arguments are for experiments; `envs.stack.make` uses the defaults.
 
         triplet 0 draws one of the five triplets per episode (envs.stack.mixture);
@@ -140,7 +140,7 @@ class StackEnv:
             blue's centre, its bottom 0.5-2.5 cm above blue's top: what carrying
             red to blue ends in, so that opening the fingers stacks it.
         Keys of the triplet and the starts are folded off `key`, so for one
-        triplet with both probabilities 0 a key gives the same state as before
+        triplet with every probability 0 a key gives the same state as before
         the curriculum existed.
         """
         k_slot, k_jit, k_yaw, k_grip, k_gyaw = jax.random.split(key, 5)
@@ -175,12 +175,12 @@ class StackEnv:
             lifted = jax.random.uniform(k_lift, minval=0.01, maxval=0.05)
             above = u >= 1.0 - self.above  # the top of [0, 1), apart from held and pregrasp at its bottom
             over_blue = (z[2] + half[2, 2]) + half[0, 2] + 0.5 * lifted  # red's bottom 0.5-2.5 cm over blue's top
+            lifted_red = u < self.held
             xy = xy.at[0].set(jnp.where(above, xy[2], xy[0]))
-            z = z.at[0].set(jnp.where(above, over_blue, z[0]))
-            held = (u < self.held) | above  # above is a held grasp, moved over blue
+            z = z.at[0].set(jnp.where(above, over_blue, z[0] + jnp.where(lifted_red, lifted, 0.0)))
+            held = lifted_red | above  # above is a held grasp, moved over blue
             pregrasp = (u >= self.held) & (u < self.held + self.pregrasp)
             near_red = held | pregrasp
-            z = z.at[0].add(jnp.where(held & ~above, lifted, 0.0))
             grasp_tcp = jnp.stack([xy[0, 0], xy[0, 1], jnp.maximum(z[0], scene.WORKSPACE_LO[2])])
             tcp = jnp.where(near_red, grasp_tcp, tcp)
             # Two-finger grasps are symmetric under pi: the wrist turns at most pi/2.

@@ -101,10 +101,6 @@ def network(config: Config, spec) -> nn.Module:
                        head)
 
 
-def _state_of(obs):
-    return obs["state"] if isinstance(obs, dict) else obs
-
-
 def policy_input(state: AgentState, obs, key=None):
     """What the policy reads of a batched observation: the images (shifted when key is given) on a pixel env,
     else the standardised state."""
@@ -115,7 +111,7 @@ def policy_input(state: AgentState, obs, key=None):
 
 
 def init(key, spec, config: Config) -> AgentState:
-    state_spec = _state_of(spec.obs)
+    state_spec = spec.obs.get("state") if isinstance(spec.obs, dict) else spec.obs
     size = state_spec.shape[-1] if state_spec is not None else None
     if size != layout.OBS_SIZE or spec.action_size != 5:
         raise ValueError(f"agent dagger learns from the stack oracle, which needs the stack env's state "
@@ -153,7 +149,7 @@ def update(state: AgentState, batch, key):
     cfg = state.config
     obs = jax.tree.map(lambda x: x[0], batch["obs"])
     weight = batch["mask"][0]
-    states = sac.state_obs(_state_of(obs))
+    states = sac.state_obs(obs)
     labels = jax.vmap(oracle_policy)(states)
     if not state.spec.has_pixels:
         state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
