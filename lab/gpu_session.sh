@@ -15,7 +15,7 @@
 #     samples the same sequences per env step), next to the random-action env, within BUDGET_S (400 s)
 #   tdmpc_stack_throughput: the TD-MPC stack gpu preset's training rate at 256 envs (64 updates of 512 per
 #     vectorised step) next to fewer, larger updates (16 of 2048) and a smaller planner (256 samples,
-#     4 iterations), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
+#     4 iterations) and training with the policy prior (no planning), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
 #   seed_convs: SLAC's encoder for 2 and 4 seeds vmapped, as a sweep runs it, against one seed
 #     (bench_seed_convs.py), within BUDGET_S (120 s)
 #   tdmpc_256, tdmpc_16, tdmpc_1: TD-MPC on cheetah_run at 256, 16 and 1 envs (64, 4 and 1 updates per
@@ -96,7 +96,7 @@ if [ "$phase" = tdmpc_stack_throughput ]; then
   limit=${3:-400}
   run $((limit * 2 / 3)) tdmpc_stack_throughput python3 experiments/bench_loop.py --env stack --agent tdmpc --preset gpu \
     --num-envs 256 --steps 10 --variant train.updates_per_step=16,agent.batch_size=2048 \
-    --variant agent.num_samples=256,agent.num_elites=32,agent.iterations=4
+    --variant agent.num_samples=256,agent.num_elites=32,agent.iterations=4 --variant agent.plan_explore=false
   run $((limit / 3)) tdmpc_stack_throughput python3 experiments/bench_loop.py --env stack --agent tdmpc --preset gpu \
     --num-envs 1024 --steps 10 --train.updates_per_step 16 --agent.batch_size 2048
   exit 0

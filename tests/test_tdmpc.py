@@ -154,6 +154,26 @@ def test_output_shapes_and_ranges():
         assert value.shape == () and value.dtype == jnp.float32, name
 
 
+def test_policy_exploration_skips_the_planner():
+    """plan_explore off: training acts with the policy prior plus the std floor's noise, keeps the warm
+    start in step with episodes, and evaluation still plans."""
+    config = tdmpc.Config(**{**SMALL.__dict__, "plan_explore": False})
+    state = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)
+    world, policy = tdmpc.build_networks(config, SPEC)
+    stale = tdmpc.ActorCarry(mean=jnp.full((N, config.horizon, ACT), 0.9))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (N, OBS))
+    first = jnp.array([1.0, 0.0, 0.0])
+    key = jax.random.PRNGKey(2)
+    action, carry = jax.jit(lambda *a: tdmpc.act(*a, True))(state, stale, obs, first, key)
+    prior = policy.apply(state.policy, world.apply(state.world, obs, method=tdmpc.World.encode))
+    expected = jnp.clip(prior + config.std_start * jax.random.normal(key, prior.shape), -1.0, 1.0)
+    np.testing.assert_allclose(action, expected, atol=1e-6)
+    np.testing.assert_allclose(carry.mean[0], 0.0)
+    np.testing.assert_allclose(carry.mean[1, :-1], 0.9)
+    planned, _ = jax.jit(lambda *a: tdmpc.act(*a, False))(state, stale, obs, first, key)
+    assert np.abs(np.asarray(planned - expected)).max() > 1e-3
+
+
 def test_tdmpc2_switches_share_the_code_path():
     config = tdmpc.Config(**{**SMALL.__dict__, "layer_norm_mish": True, "simnorm_dim": 4, "num_q": 5})
     state = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)

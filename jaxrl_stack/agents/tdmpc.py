@@ -61,6 +61,10 @@ class Config:
     """Gradient updates over which the planner's std bound decays from std_start to min_std."""
     policy_noise_clip: float = 0.3
     """Clip of the Gaussian noise added to policy actions in targets and roll-outs."""
+    plan_explore: bool = True
+    """Training actions come from the planner (True, as in TD-MPC), or from the policy prior plus
+    Gaussian noise of the planner's std floor (False), which skips MPPI in the training step; evaluation
+    always plans. Off, training at many envs costs an encoder and a policy pass per env step."""
     # Learning.
     batch_size: int = 512
     """Sub-trajectories per gradient update."""
@@ -331,7 +335,8 @@ def plan(config: Config, z, init_mean, std_floor, key, dynamics, terminal_value,
 
 
 def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
-    """Plans for all envs; explore: an elite drawn by score plus std noise; otherwise the planner's mean."""
+    """Plans for all envs; explore: an elite drawn by score plus std noise (or the noisy policy prior, with
+    plan_explore off); otherwise the planner's mean."""
     c = state.config
     world, policy = build_networks(state.config, state.spec)
     wp, pp = state.world, state.policy
@@ -350,6 +355,10 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     # Warm start: the previous plan shifted by one step; a fresh episode starts from zero.
     shifted = jnp.concatenate([carry.mean[:, 1:], jnp.zeros_like(carry.mean[:, :1])], axis=1)
     init_mean = shifted * (1.0 - first.astype(jnp.float32))[:, None, None]
+    if explore and not c.plan_explore:
+        prior = policy.apply(pp, z)
+        action = prior + _std_floor(c, state.step) * jax.random.normal(key, prior.shape)
+        return jnp.clip(action, -1.0, 1.0), ActorCarry(mean=init_mean)
     k_plan, k_pick, k_noise = jax.random.split(key, 3)
     mean, std, elites, score = plan(c, z, init_mean, _std_floor(c, state.step), k_plan, dynamics, terminal_value,
                                     policy_action)
