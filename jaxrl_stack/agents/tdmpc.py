@@ -334,6 +334,12 @@ def plan(config: Config, z, init_mean, std_floor, key, dynamics, terminal_value,
     return jnp.swapaxes(mean, 0, 1), jnp.swapaxes(std, 0, 1), jnp.transpose(elites, (1, 2, 0, 3)), score
 
 
+def _warm_start(carry: ActorCarry, first):
+    """The previous plan shifted by one step; zero where a fresh episode starts."""
+    shifted = jnp.concatenate([carry.mean[:, 1:], jnp.zeros_like(carry.mean[:, :1])], axis=1)
+    return shifted * (1.0 - first.astype(jnp.float32))[:, None, None]
+
+
 def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     """Plans for all envs; explore: an elite drawn by score plus std noise (or the noisy policy prior, with
     plan_explore off); otherwise the planner's mean."""
@@ -352,9 +358,7 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
         return _min_two(world.apply(wp, z, policy_action(z, k_a), method=World.q), k_q)
 
     z = world.apply(wp, _flat_obs(obs), method=World.encode)
-    # Warm start: the previous plan shifted by one step; a fresh episode starts from zero.
-    shifted = jnp.concatenate([carry.mean[:, 1:], jnp.zeros_like(carry.mean[:, :1])], axis=1)
-    init_mean = shifted * (1.0 - first.astype(jnp.float32))[:, None, None]
+    init_mean = _warm_start(carry, first)
     if explore and not c.plan_explore:
         prior = policy.apply(pp, z)
         action = prior + _std_floor(c, state.step) * jax.random.normal(key, prior.shape)
@@ -373,8 +377,7 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
 
 def observe(state: AgentState, carry: ActorCarry, obs, first, action):
     """Keeps the warm start in step with episodes when the action came from elsewhere (random warm-up)."""
-    shifted = jnp.concatenate([carry.mean[:, 1:], jnp.zeros_like(carry.mean[:, :1])], axis=1)
-    return ActorCarry(mean=shifted * (1.0 - first.astype(jnp.float32))[:, None, None])
+    return ActorCarry(mean=_warm_start(carry, first))
 
 
 # ----------------------------------------------------------------------------- learning
