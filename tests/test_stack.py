@@ -1,7 +1,7 @@
 """Stacking task: oracle success, reward stages, gripper kinematics, rest stability, reset, options,
 the mixture of triplets (triplet 0) and the curriculum's starts.
 
-CPU-sized: the triplet-1 tests share one compiled rollout (16 envs x 400
+CPU-sized: the triplet-1 tests share one compiled rollout (16 envs x 200
 steps, vmapped and scanned), whose per-env policy is either the oracle or a
 given open-loop action sequence; the triplet-0 tests share one short rollout
 of the wrapped env (auto-reset included) with both curriculum starts on.
@@ -23,7 +23,7 @@ from envs.stack.shapes import TRIPLETS
 from envs.stack.task import HELD_DEPTH, PREGRASP_CLEARANCE, StackEnv
 
 NUM_ENVS = 16
-STEPS = 400
+STEPS = 200  # the oracle stacks by about step 150
 
 
 @functools.lru_cache(maxsize=None)
@@ -199,7 +199,7 @@ def _mixture():
     release[:, :, 2] = 0.0
     release[RISE, :, 2] = 1.0
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})  # 26 steps: compile fast
     def rollout(keys, actions, release):
         start = jax.vmap(env.reset)(keys)
         over_blue = jnp.linalg.norm(start.obs[:, L.RED:L.RED + 2] - start.obs[:, L.BLUE:L.BLUE + 2], axis=1) < 1e-5
