@@ -13,7 +13,8 @@
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
 #   tdmpc_prior:S    the tdmpc job at 1024 envs (52 with the oracle), 16 updates of 2048 per vectorised step,
-#                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans
+#                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans,
+#                    every 256k env steps
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB)
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -46,14 +47,14 @@ for job in "${jobs[@]}"; do
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     tdmpc_prior) args=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
                        --train.demo_envs 52 --train.updates_per_step 16 --agent.batch_size 2048
-                       --train.warmup_steps 102400 --train.total_steps 6144000 --train.eval_every 1024000) ;;
+                       --train.warmup_steps 102400 --train.total_steps 6144000 --train.eval_every 256000) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, dagger, dagger_pixels"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
-  ( t0=$(date +%s); timeout $((budget + 40)) python3 -m jaxrl_stack.cli train "${start[@]}" \
+  ( t0=$(date +%s); timeout -k 30 $((budget + 40)) python3 -m jaxrl_stack.cli train "${start[@]}" \
       --no-progress --time-limit "$budget" > "$out/$name-s$seed.log" 2>&1
     echo "rc $? wall_s $(( $(date +%s) - t0 ))" >> "$out/$name-s$seed.log" ) &
 done
