@@ -4,9 +4,9 @@
         --demos runs/e --episodes 50 --oracle --out docs/stack_results.md
 
 Each run folder is evaluated with `jaxrl-stack eval --run-dir D --env.triplet K --json` (its saved config
-with only the triplet changed), or its results are read from `--evals FILE`: JSON lines of that command's
-output, one per folder and triplet (each carries its `run_dir` and `changed_env_options`), for folders
-evaluated on another machine. A cell is the mean ± std over the group's seeds (run folders) of each
+with only the triplet changed), or its results are read from `--evals FILE [FILE ...]`: JSON lines of
+that command's output, one per folder and triplet (each carries its `run_dir` and
+`changed_env_options`), for folders evaluated on another machine, perhaps in several calls. A cell is the mean ± std over the group's seeds (run folders) of each
 seed's success rate and mean return over `--episodes` episodes. Runs trained with demonstration envs
 (`--demos` on triplet 1, `--demos-on-all` on every triplet) are their own, labelled columns; the anchors
 are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
@@ -47,11 +47,12 @@ def evaluate(run_dir, triplet: int, episodes: int, compile_cache=None) -> dict:
     return json.loads(out.getvalue().strip().splitlines()[-1])
 
 
-def read_evals(path) -> dict:
-    """{(run_dir, triplet): result} from JSON lines of `jaxrl-stack eval --json` (optionally wrapped as
-    {"result": ...}); a later line for the same folder and triplet replaces an earlier one."""
+def read_evals(*paths) -> dict:
+    """{(run_dir, triplet): result} from files of JSON lines of `jaxrl-stack eval --json` (optionally
+    wrapped as {"result": ...}); a later line for the same folder and triplet, in the same file or a
+    later one, replaces an earlier one."""
     out = {}
-    for line in Path(path).read_text().splitlines():
+    for line in (x for path in paths for x in Path(path).read_text().splitlines()):
         if line.strip():
             r = json.loads(line)
             r = r.get("result", r)
@@ -125,8 +126,9 @@ def main(argv=None):
                    help="runs trained on triplet 1 with demonstration envs (their own column)")
     p.add_argument("--demos-on-all", nargs="*", default=[], metavar="RUN_DIR",
                    help="runs trained on triplet 0 with demonstration envs (their own column)")
-    p.add_argument("--evals", default=None, metavar="FILE",
-                   help="read the folders' results from JSON lines of `jaxrl-stack eval --json` instead of running")
+    p.add_argument("--evals", nargs="+", default=None, metavar="FILE",
+                   help="read the folders' results from files of JSON lines of `jaxrl-stack eval --json` instead "
+                   "of running")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--oracle", action="store_true", help="also evaluate the scripted oracle")
     p.add_argument("--compile-cache", default=None)
@@ -142,10 +144,11 @@ def main(argv=None):
                          "--demos-on-all)")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
-    if args.evals and not Path(args.evals).is_file():
-        raise SystemExit(f"error: --evals {args.evals} is not a file")
+    for path in args.evals or ():
+        if not Path(path).is_file():
+            raise SystemExit(f"error: --evals {path} is not a file")
     body = table(groups, args.episodes, args.oracle, args.compile_cache,
-                 from_evals(read_evals(args.evals)) if args.evals else None)
+                 from_evals(read_evals(*args.evals)) if args.evals else None)
     runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
     no_plain = ("" if args.trained_on_1 or args.trained_on_all else
                 " Every run here trained with demonstration envs: no run without them is in the table.")
@@ -157,7 +160,7 @@ def main(argv=None):
             f"and are not the ones compared with the anchors.{no_plain}\n\n"
             + (f"{args.note.strip()}\n\n" if args.note.strip() else "") + f"{body}\n\nRun folders: "
             + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items())
-            + (f"; their evaluations: `{args.evals}`" if args.evals else "") + "\n")
+            + (f"; their evaluations: {', '.join(f'`{e}`' for e in args.evals)}" if args.evals else "") + "\n")
     Path(args.out).write_text(text)
     print(text)
 

@@ -64,3 +64,24 @@ def test_page_from_evals_carries_the_note(tmp_path):
     assert "\n\nCheckpoints at 5.12M env steps; c trained with a curriculum.\n\n| triplet |" in text
     assert "| 5 | 20.0 (1 seed) | 200.0 (1 seed) |" in text
     assert "Every run here trained with demonstration envs" not in text
+
+
+def test_evals_from_several_files_later_lines_win(tmp_path):
+    # Evaluations made in different calls: one page from both files, a later file's line replacing an earlier.
+    import json
+
+    def write(name, run, ret):
+        f = tmp_path / name
+        f.write_text("".join(json.dumps(dict(run_dir=run, changed_env_options={"triplet": k}, episodes=5,
+                                             success_rate=0.0, return_mean=ret)) + "\n"
+                             for k in stack_table.TRIPLETS))
+        return str(f)
+
+    first, second = write("a.jsonl", "c", 10.0), write("b.jsonl", "d", 30.0)
+    again = write("c.jsonl", "c", 20.0)
+    out = tmp_path / "page.md"
+    stack_table.main(["--trained-on-1", "c", "d", "--evals", first, second, again, "--episodes", "5",
+                      "--out", str(out)])
+    text = out.read_text()
+    assert "| 1 | 0.0 ± 0.0 (2 seeds) | 25.0 ± 5.0 (2 seeds) |" in text
+    assert f"`{first}`, `{second}`, `{again}`" in text
