@@ -17,6 +17,7 @@
 #                    every 256k env steps
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB)
+#   dagger_pixels16:S the dagger_pixels job at 16 updates per vectorised step (--train.updates_per_step 16)
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
 # (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
 # triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals. The evaluations run
@@ -50,7 +51,8 @@ for job in "${jobs[@]}"; do
                        --train.warmup_steps 102400 --train.total_steps 6144000 --train.eval_every 256000) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
-    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, dagger, dagger_pixels"; exit 2 ;;
+    dagger_pixels16) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 16) ;;
+    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, dagger, dagger_pixels, dagger_pixels16"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
