@@ -52,7 +52,7 @@ bench-scaling: $(STAMP)
 	$(BIN)/python experiments/bench_scaling.py --env $(ENV) --agent $(AGENT) --preset $(PRESET) $(ARGS)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/python -m compileall -q jaxrl_stack envs experiments tests lab
