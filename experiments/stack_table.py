@@ -6,9 +6,10 @@
 Each run folder is evaluated with `jaxrl-stack eval --run-dir D --env.triplet K --json` (its saved config
 with only the triplet changed), or its results are read from `--evals FILE [FILE ...]`: JSON lines of
 that command's output, one per folder and triplet (each carries its `run_dir` and
-`changed_env_options`), for folders evaluated on another machine, perhaps in several calls. A cell is the mean ± std over the group's seeds (run folders) of each
-seed's success rate and mean return over `--episodes` episodes. Runs trained with demonstration envs
-(`--demos` on triplet 1, `--demos-on-all` on every triplet) are their own, labelled columns; the anchors
+`changed_env_options`), for folders evaluated on another machine, perhaps in several calls. A cell is
+the mean ± std over the group's seeds (run folders) of each seed's success rate and mean return over
+`--episodes` episodes. Runs trained with demonstration envs (`--demos` on triplet 1, `--demos-on-all` on
+every triplet) are their own, labelled columns; the anchors
 are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
 triplet 1 (means of 5 seeds).
 """

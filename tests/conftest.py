@@ -26,9 +26,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # The files that take longest start first, so that the last files to start are short ones and the two
 # workers finish together. With `--dist loadfile --no-loadscope-reorder` (the Makefile's), pytest-xdist
 # hands out files in this collection order; the rest keep theirs.
-SLOW_FILES = ("test_sharding.py", "test_stack.py", "test_loop.py", "test_slac.py", "test_camera.py")
+SLOW_FIRST = {name: i for i, name in enumerate(
+    ("test_sharding.py", "test_stack.py", "test_loop.py", "test_slac.py", "test_camera.py"))}
 
 
 def pytest_collection_modifyitems(items):
-    rank = {name: i for i, name in enumerate(SLOW_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FILES)))
+    items.sort(key=lambda item: SLOW_FIRST.get(item.path.name, len(SLOW_FIRST)))
