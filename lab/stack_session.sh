@@ -2,12 +2,16 @@
 # Stacking training runs for one GPU setup, all started at once in one call of under 10 minutes
 # (see lab/README.md), so their wall clock is that of a shared GPU.
 # Usage, from the repository root: bash lab/stack_session.sh OUT_DIR BUDGET_S JOB:SEED [JOB:SEED ...]
-#   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S
-#   sac_triplet0:S   the same on every triplet (--env.triplet 0)
-#   sac_curriculum:S the same without demonstrations, starting 20 % of training episodes with red held
-#                    and 20 % with the open gripper around it (--env.held 0.2 --env.pregrasp 0.2)
-#   sac_curriculum3:S the same curriculum with a third start, 20 % of episodes with red held over blue
-#                    (--env.above 0.2)
+#   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S (no demonstrations; the
+#                    preset's curriculum starts 20 % of training episodes each with red held, with the open
+#                    gripper around it and with red held over blue)
+#   sac_curriculum3:S the same, its curriculum spelled out (--train.demo_envs 0 --env.held 0.2
+#                    --env.pregrasp 0.2 --env.above 0.2)
+#   sac_curriculum:S the same with two of the starts (--env.above 0)
+#   sac_triplet0:S   the sac job on every triplet (--env.triplet 0)
+#   sac_demos:S      the sac job with demonstrations instead of the curriculum: 52 of the 1024 envs act with
+#                    the scripted oracle (--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)
+#   sac_demos_triplet0:S the sac_demos job on every triplet (--env.triplet 0)
 #   sac_nstep1:S     the sac job with 1-step returns (--agent.n_step 1)
 #   sac_no_ln:S      the sac job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
@@ -15,9 +19,12 @@
 #   tdmpc_prior:S    the tdmpc job at 1024 envs (52 with the oracle), 16 updates of 2048 per vectorised step,
 #                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans,
 #                    every 256k env steps
+#   tdmpc_curriculum:S the tdmpc_prior job with the sac preset's curriculum instead of demonstrations
+#                    (--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
-#   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB)
-#   dagger_pixels16:S the dagger_pixels job at 16 updates per vectorised step (--train.updates_per_step 16)
+#   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
+#                    frames per vectorised step
+#   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
 # (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
 # triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals. The evaluations run
@@ -25,8 +32,9 @@
 # 100 s short of the call's limit.
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
-# later call on the same warm machine continues the run. The run folders come back in
-# OUT_DIR/runs.tar.gz without state.npz; the logs in OUT_DIR/logs.tar.gz.
+# later call on the same warm machine continues the run; one whose run finished there is not trained
+# again. The run folders come back in OUT_DIR/runs.tar.gz without state.npz; the logs in
+# OUT_DIR/logs.tar.gz.
 set -u
 out=$1 budget=$2; shift 2
 jobs=("$@")
@@ -35,13 +43,17 @@ mkdir -p "$out" "$runs"
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$runs/xla_cache
 export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / ${#jobs[@]}, 3))")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
+demos=(--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)  # the sac preset before its curriculum
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:}
   case $name in
     sac) args=(--env stack --agent sac --preset gpu) ;;
+    sac_curriculum3) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2
+                           --env.above 0.2) ;;
+    sac_curriculum) args=(--env stack --agent sac --preset gpu --env.above 0) ;;
     sac_triplet0) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
-    sac_curriculum) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2) ;;
-    sac_curriculum3) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2) ;;
+    sac_demos) args=(--env stack --agent sac --preset gpu "${demos[@]}") ;;
+    sac_demos_triplet0) args=(--env stack --agent sac --preset gpu "${demos[@]}" --env.triplet 0) ;;
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
@@ -49,12 +61,19 @@ for job in "${jobs[@]}"; do
     tdmpc_prior) args=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
                        --train.demo_envs 52 --train.updates_per_step 16 --agent.batch_size 2048
                        --train.warmup_steps 102400 --train.total_steps 6144000 --train.eval_every 256000) ;;
+    tdmpc_curriculum) args=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
+                            --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2
+                            --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
+                            --train.total_steps 6144000 --train.eval_every 256000) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
-    dagger_pixels16) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 16) ;;
-    *) echo "unknown job $name: sac, sac_triplet0, sac_curriculum, sac_curriculum3, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, dagger, dagger_pixels, dagger_pixels16"; exit 2 ;;
+    dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
+    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_triplet0, sac_demos, sac_demos_triplet0, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
+  if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
+    echo "$d finished in an earlier call" > "$out/$name-s$seed.log"; continue
+  fi
   if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
   ( t0=$(date +%s); timeout -k 30 $((budget + 40)) python3 -m jaxrl_stack.cli train "${start[@]}" \
       --no-progress --time-limit "$budget" > "$out/$name-s$seed.log" 2>&1

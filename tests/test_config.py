@@ -69,6 +69,19 @@ def test_shipped_presets_name_only_real_options():
                     assert name in valid, f"{where}: {key}"
 
 
+@pytest.mark.parametrize("agent, env, saved", [
+    ("sac", "stack", "sac_gpu_preset_s3_config.json"),
+    ("dagger", "stack_pixels", "dagger_pixels_gpu_preset_s0_config.json"),
+])
+def test_stacking_gpu_presets_are_the_measured_configurations(agent, env, saved):
+    """`make train ENV=... AGENT=... PRESET=gpu` resolves to the configuration of the GPU runs that
+    docs/results/stacking.md reports for it (their saved config.json, seed apart), so a preset cannot
+    change without its runs being measured again."""
+    run = json.loads((ROOT / "experiments/results/stack_learning" / saved).read_text())
+    now = json.loads(json.dumps(resolve(env, agent, seed=run["seed"], profile="gpu").to_json()))
+    assert now == {key: run[key] for key in now}
+
+
 @pytest.mark.parametrize("text, pattern", [
     ('[default.cpu]\n"agent.lrr" = 1\n', r"preset file sac.toml \[default.cpu\]: unknown option agent.lrr"),
     ('[toy_point.cpu]\n"train.num_envs" = "many"\n', r"preset file sac.toml \[toy_point.cpu\]: train.num_envs: "
