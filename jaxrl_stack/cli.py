@@ -234,9 +234,12 @@ def _eval(args, rest):
         # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
         result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
     if args.video:
+        from jaxrl_stack.train import evaluation_env
         from jaxrl_stack.video import record
 
-        result["video"] = str(record(runner.env, runner.agent, state, run_dir, size=args.video_size, seed=run.seed))
+        # From the task's own starts, as the evaluation: not from a training curriculum's.
+        result["video"] = str(record(evaluation_env(run), runner.agent, state, run_dir, size=args.video_size,
+                                     seed=run.seed))
     if args.json:
         print(json.dumps(dict(result, run_dir=str(run_dir), env=run.env, changed_env_options=changed,
                               config=run.to_json())))

@@ -47,12 +47,16 @@ def build(run: RunConfig, shard_batch=None):
     module = agents.get(run.agent)
     spec = env_spec(run.env, **run.env_options)  # traced once per (env, options), shared with resolve's checks
     check_replay(run.train, module, run.agent_config, spec.action_repeat)
-    # Evaluation runs on the true task: training-only options (a curriculum of starts) back at their defaults.
-    eval_opts = envs.eval_options(run.env, run.env_options)
-    eval_env = None if eval_opts == run.env_options else envs.make(run.env, **eval_opts)
+    eval_env = None if envs.eval_options(run.env, run.env_options) == run.env_options else evaluation_env(run)
     program = loop.build(env, module, run.agent_config, run.train, spec=spec, eval_env=eval_env,
                          demo_act=demo_policy(run, spec), shard_batch=shard_batch)
     return env, module, spec, program
+
+
+def evaluation_env(run: RunConfig):
+    """The env that evaluation and its videos run on: the true task, with training-only options (a
+    curriculum of starts) back at their defaults."""
+    return envs.make(run.env, **envs.eval_options(run.env, run.env_options))
 
 
 def demo_policy(run: RunConfig, spec):

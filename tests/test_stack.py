@@ -308,3 +308,10 @@ def test_eval_options_resets_the_curriculum():
     assert envs.make("stack", **envs.eval_options("stack", train)).unwrapped.pregrasp == 0.0
     with pytest.raises(ValueError, match="unknown env"):
         envs.eval_options("nope", {})
+    # What evaluation and `eval --video` run on, for a run trained with the curriculum.
+    from jaxrl_stack.config import resolve
+    from jaxrl_stack.train import evaluation_env
+
+    run = resolve("stack", "sac", overrides={"env.held": 0.3, "env.above": 0.3, "env.triplet": 2}, profile=None)
+    task = evaluation_env(run).unwrapped
+    assert (task.held, task.above, task.pregrasp, task.triplet) == (0.0, 0.0, 0.0, 2)
