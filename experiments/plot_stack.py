@@ -38,7 +38,7 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(10, 4.6), sharey=True)
     for spec in args.runs:
         path, _, label = spec.partition(":")
         steps, wall, success = read_run(Path(path))
@@ -51,9 +51,13 @@ def main(argv=None):
         ax.set_ylim(-3, 103)
         ax.grid(alpha=0.3)
     by_steps.set_ylabel("success (%)")
-    by_steps.legend(fontsize=8, loc="center right")
     fig.suptitle(args.title, fontsize=10)
     fig.tight_layout()
+    # The legend under both panels, where it hides no curve.
+    handles, labels = by_steps.get_legend_handles_labels()
+    rows = -(-len(labels) // 3)
+    fig.subplots_adjust(bottom=0.13 + 0.045 * rows)
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.savefig(args.out, dpi=110)
     print(args.out)
 
