@@ -9,7 +9,7 @@ that command's output, one per folder and triplet (each carries its `run_dir` an
 `changed_env_options`), for folders evaluated on another machine, perhaps in several calls. A cell is
 the mean ± std over the group's seeds (run folders) of each seed's success rate and mean return over
 `--episodes` episodes. Runs trained with demonstration envs (`--demos` on triplet 1, `--demos-on-all` on
-every triplet) are their own, labelled columns; the anchors
+every triplet) and pixel policies (`--pixels`) are their own, labelled columns; the anchors
 are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
 triplet 1 (means of 5 seeds).
 """
@@ -127,6 +127,10 @@ def main(argv=None):
                    help="runs trained on triplet 1 with demonstration envs (their own column)")
     p.add_argument("--demos-on-all", nargs="*", default=[], metavar="RUN_DIR",
                    help="runs trained on triplet 0 with demonstration envs (their own column)")
+    p.add_argument("--pixels", nargs="*", default=[], metavar="RUN_DIR",
+                   help="pixel policies trained on triplet 1 (their own column, labelled by --pixels-label)")
+    p.add_argument("--pixels-label", default="pixels, trained on 1",
+                   help="the pixel column's name, which should say what saw the state in training")
     p.add_argument("--evals", nargs="+", default=None, metavar="FILE",
                    help="read the folders' results from files of JSON lines of `jaxrl-stack eval --json` instead "
                    "of running")
@@ -139,10 +143,13 @@ def main(argv=None):
     p.add_argument("--out", default="docs/stack_results.md")
     args = p.parse_args(argv)
     groups = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all,
-              "trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all}
+              "trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all,
+              args.pixels_label: args.pixels}
     if not any(groups.values()):
-        raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all, --demos or "
-                         "--demos-on-all)")
+        raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all, --demos, "
+                         "--demos-on-all or --pixels)")
+    if args.pixels_label in list(groups)[:4]:
+        raise SystemExit(f"error: --pixels-label {args.pixels_label!r} is another column's name")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
     for path in args.evals or ():

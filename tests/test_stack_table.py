@@ -64,6 +64,11 @@ def test_page_from_evals_carries_the_note(tmp_path):
     assert "\n\nCheckpoints at 5.12M env steps; c trained with a curriculum.\n\n| triplet |" in text
     assert "| 5 | 20.0 (1 seed) | 200.0 (1 seed) |" in text
     assert "Every run here trained with demonstration envs" not in text
+    # A pixel policy is its own column, under the label that says what saw the state.
+    stack_table.main(["--trained-on-1", "c", "--pixels", "c", "--pixels-label", "cameras (oracle labels)",
+                      "--evals", str(f), "--episodes", "5", "--out", str(out)])
+    header = out.read_text().split("| triplet |")[1].splitlines()[0]
+    assert "| trained on 1: return | cameras (oracle labels): success % | cameras (oracle labels): return |" in header
 
 
 def test_evals_from_several_files_later_lines_win(tmp_path):
