@@ -143,13 +143,14 @@ def main(argv=None):
     p.add_argument("--out", default="docs/stack_results.md")
     args = p.parse_args(argv)
     groups = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all,
-              "trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all,
-              args.pixels_label: args.pixels}
+              "trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all}
+    if args.pixels_label in groups:
+        raise SystemExit(f"error: --pixels-label {args.pixels_label!r} is another column's name; any name but "
+                         f"{', '.join(map(repr, groups))}")
+    groups[args.pixels_label] = args.pixels
     if not any(groups.values()):
         raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all, --demos, "
                          "--demos-on-all or --pixels)")
-    if args.pixels_label in list(groups)[:4]:
-        raise SystemExit(f"error: --pixels-label {args.pixels_label!r} is another column's name")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
     for path in args.evals or ():
