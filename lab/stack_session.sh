@@ -8,7 +8,7 @@
 #   sac_curriculum3:S the same, its curriculum spelled out (--train.demo_envs 0 --env.held 0.2
 #                    --env.pregrasp 0.2 --env.above 0.2)
 #   sac_curriculum:S the same with two of the starts (--env.above 0)
-#   sac_triplet0:S   the sac job on every triplet (--env.triplet 0)
+#   sac_all:S        the sac job on every triplet (--env.triplet 0)
 #   sac_demos:S      the sac job with demonstrations instead of the curriculum: 52 of the 1024 envs act with
 #                    the scripted oracle (--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)
 #   sac_demos_triplet0:S the sac_demos job on every triplet (--env.triplet 0)
@@ -51,7 +51,7 @@ for job in "${jobs[@]}"; do
     sac_curriculum3) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2
                            --env.above 0.2) ;;
     sac_curriculum) args=(--env stack --agent sac --preset gpu --env.above 0) ;;
-    sac_triplet0) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
+    sac_all) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
     sac_demos) args=(--env stack --agent sac --preset gpu "${demos[@]}") ;;
     sac_demos_triplet0) args=(--env stack --agent sac --preset gpu "${demos[@]}" --env.triplet 0) ;;
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
@@ -68,7 +68,7 @@ for job in "${jobs[@]}"; do
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
-    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_triplet0, sac_demos, sac_demos_triplet0, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_demos, sac_demos_triplet0, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
