@@ -5,8 +5,7 @@
 #   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S (no demonstrations; the
 #                    preset's curriculum starts 20 % of training episodes each with red held, with the open
 #                    gripper around it and with red held over blue)
-#   sac_curriculum3:S the same, its curriculum spelled out (--train.demo_envs 0 --env.held 0.2
-#                    --env.pregrasp 0.2 --env.above 0.2)
+#   sac_curriculum3:S the sac job under its earlier name, which names its run folders
 #   sac_curriculum:S the same with two of the starts (--env.above 0)
 #   sac_all:S        the sac job on every triplet (--env.triplet 0)
 #   sac_demos:S      the sac job with demonstrations instead of the curriculum: 52 of the 1024 envs act with
@@ -44,12 +43,13 @@ export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$runs/xla_cache
 export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / ${#jobs[@]}, 3))")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
 demos=(--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)  # the sac preset before its curriculum
+tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
+            --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
+            --train.total_steps 6144000 --train.eval_every 256000)  # the tdmpc_* jobs but their starts
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:}
   case $name in
-    sac) args=(--env stack --agent sac --preset gpu) ;;
-    sac_curriculum3) args=(--env stack --agent sac --preset gpu --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2
-                           --env.above 0.2) ;;
+    sac|sac_curriculum3) args=(--env stack --agent sac --preset gpu) ;;
     sac_curriculum) args=(--env stack --agent sac --preset gpu --env.above 0) ;;
     sac_all) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
     sac_demos) args=(--env stack --agent sac --preset gpu "${demos[@]}") ;;
@@ -58,13 +58,8 @@ for job in "${jobs[@]}"; do
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
-    tdmpc_prior) args=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
-                       --train.demo_envs 52 --train.updates_per_step 16 --agent.batch_size 2048
-                       --train.warmup_steps 102400 --train.total_steps 6144000 --train.eval_every 256000) ;;
-    tdmpc_curriculum) args=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
-                            --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2
-                            --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
-                            --train.total_steps 6144000 --train.eval_every 256000) ;;
+    tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;
+    tdmpc_curriculum) args=("${tdmpc_wide[@]}" --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
