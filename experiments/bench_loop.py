@@ -81,7 +81,8 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="cartpole_swingup")
     p.add_argument("--agent", default="sac")
-    p.add_argument("--num-envs", type=int, nargs="+", default=[4])
+    p.add_argument("--num-envs", type=int, nargs="+", default=None,
+                   help="env counts to time (default: the preset's train.num_envs)")
     p.add_argument("--steps", type=int, default=50, help="vectorised steps per timed chunk")
     p.add_argument("--preset", default="cpu")
     p.add_argument("--env-only", action="store_true")
@@ -96,6 +97,8 @@ def main():
     if args.env_only:
         variants = [{}]
     try:  # every setting resolved and its program built before anything compiles
+        if args.num_envs is None:
+            args.num_envs = [resolve(args.env, args.agent, 0, overrides, profile=args.preset).train.num_envs]
         runs = {n: [resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}, **variant),
                             profile=args.preset) for variant in variants] for n in args.num_envs}
         runners = {n: [timed_runner(run, args.steps) for run in rs] for n, rs in runs.items()} \
