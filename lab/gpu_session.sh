@@ -10,9 +10,11 @@
 #   slac_update_graphs: the whole update and the model update under three XLA CUDA-graph settings,
 #     within BUDGET_S (300 s)
 #   slac_batch_scaling: SLAC's whole update at 1, 2, 4 and 8 times the paper's batches (256 actor-critic
-#     and 32 model sequences), then the stack_pixels training program at 8, 32 and 64 envs with the
-#     updates per vectorised step held at 8 and the batches grown with the envs (so every setting
-#     samples the same sequences per env step), next to the random-action env, within BUDGET_S (400 s)
+#     and 32 model sequences), each in its own process of BUDGET_S / 4 (default 320 s: a process
+#     spends about 40 s compiling the update on an H100)
+#   slac_env_scaling: the stack_pixels training program at 8 and 64 envs with the updates per
+#     vectorised step held at 8 and the batches grown with the envs (so both settings sample the
+#     same sequences per env step), next to the random-action env, each within BUDGET_S / 2 (560 s)
 #   tdmpc_stack_throughput: the TD-MPC stack gpu preset's training rate at 256 envs (64 updates of 512 per
 #     vectorised step) next to fewer, larger updates (16 of 2048) and a smaller planner (256 samples,
 #     4 iterations) and training with the policy prior (no planning), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
@@ -81,14 +83,18 @@ if [ "$phase" = slac_update_graphs ]; then  # the updates under XLA's CUDA-graph
   exit 0
 fi
 if [ "$phase" = slac_batch_scaling ]; then
-  limit=${3:-400}
+  limit=${3:-320}
   for k in 1 2 4 8; do
-    run $((limit / 8)) slac_batch_scaling python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
+    run $((limit / 4)) slac_batch_scaling python3 experiments/bench_slac_update.py --dtypes float32 --upsamples subpixel \
       --updates update --steps 20 --agent.batch_size $((256 * k)) --agent.model_batch_size $((32 * k))
   done
-  for k in 1 4 8; do  # 8 envs x k, the same sequences sampled per env step
-    run $((limit / 6)) slac_batch_scaling python3 experiments/bench_loop.py --env stack_pixels --agent slac --preset gpu \
-      --num-envs $((8 * k)) --steps 64 --agent.batch_size $((256 * k)) --agent.model_batch_size $((32 * k))
+  exit 0
+fi
+if [ "$phase" = slac_env_scaling ]; then
+  limit=${3:-560}
+  for k in 1 8; do  # 8 envs x k, the same sequences sampled per env step
+    run $((limit / 2)) slac_env_scaling python3 experiments/bench_loop.py --env stack_pixels --agent slac --preset gpu \
+      --num-envs $((8 * k)) --steps 32 --agent.batch_size $((256 * k)) --agent.model_batch_size $((32 * k))
   done
   exit 0
 fi
@@ -174,7 +180,7 @@ case $phase in
   slac_stack_timed) slac stack_pixels stack "${stack_curve[@]}" ;;
   slac_stack) slac_resumable slac_stack stack_pixels "${stack_curve[@]}" ;;
   shared_tdmpc) tdmpc 256 64; tdmpc 16 4 ;;
-  *) echo "unknown phase $phase: camera, throughput, tdmpc_1_throughput, slac_update_parts, slac_update_graphs, slac_batch_scaling, tdmpc_stack_throughput," \
+  *) echo "unknown phase $phase: camera, throughput, tdmpc_1_throughput, slac_update_parts, slac_update_graphs, slac_batch_scaling, slac_env_scaling, tdmpc_stack_throughput," \
        "seed_convs, tdmpc_256, tdmpc_16, tdmpc_16_seeds, tdmpc_1, slac_cheetah, slac_stack, slac_cheetah_seeds," \
        "slac_cheetah_timed, slac_stack_timed, shared_sac_tdmpc, shared_slac_tdmpc, shared_tdmpc"; exit 2 ;;
 esac
