@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Stacking training runs for one GPU setup, all started at once in one call of under 10 minutes
-# (see lab/README.md), so their wall clock is that of a shared GPU.
+# Stacking training runs for one GPU setup, all started at once (or one after another with SEQUENTIAL=1) in one call of under 10 minutes
+# (see lab/README.md); started at once, their wall clock is that of a shared GPU.
 # Usage, from the repository root: bash lab/stack_session.sh OUT_DIR BUDGET_S JOB:SEED [JOB:SEED ...]
 #   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S (no demonstrations; the
 #                    preset's curriculum starts 20 % of training episodes each with red held, with the open
@@ -24,6 +24,8 @@
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
 #                    frames per vectorised step
 #   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
+# With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
+# (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
 # (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
 # triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals. The evaluations run
@@ -40,7 +42,8 @@ jobs=("$@")
 runs=runs/stack
 mkdir -p "$out" "$runs"
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$runs/xla_cache
-export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / ${#jobs[@]}, 3))")
+share=${#jobs[@]}; if [ -n "${SEQUENTIAL:-}" ]; then share=1; fi
+export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $share, 3))")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
 demos=(--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)  # the sac preset before its curriculum
 tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
@@ -73,8 +76,9 @@ for job in "${jobs[@]}"; do
   ( t0=$(date +%s); timeout -k 30 $((budget + 40)) python3 -m jaxrl_stack.cli train "${start[@]}" \
       --no-progress --time-limit "$budget" > "$out/$name-s$seed.log" 2>&1
     echo "rc $? wall_s $(( $(date +%s) - t0 ))" >> "$out/$name-s$seed.log" ) &
+  if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
 done
-sleep 150; nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
+[ -z "${SEQUENTIAL:-}" ] && sleep 150 && nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
 wait
 folders=()
 for job in "${jobs[@]}"; do
