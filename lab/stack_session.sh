@@ -11,6 +11,8 @@
 #   sac_demos:S      the sac job with demonstrations instead of the curriculum: 52 of the 1024 envs act with
 #                    the scripted oracle (--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)
 #   sac_demos_triplet0:S the sac_demos job on every triplet (--env.triplet 0)
+#   sac_all_demos:S  the sac_all job (curriculum kept) with 52 of the 1024 envs acting with the oracle
+#                    (--train.demo_envs 52)
 #   sac_nstep1:S     the sac job with 1-step returns (--agent.n_step 1)
 #   sac_no_ln:S      the sac job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
@@ -57,6 +59,7 @@ for job in "${jobs[@]}"; do
     sac_all) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
     sac_demos) args=(--env stack --agent sac --preset gpu "${demos[@]}") ;;
     sac_demos_triplet0) args=(--env stack --agent sac --preset gpu "${demos[@]}" --env.triplet 0) ;;
+    sac_all_demos) args=(--env stack --agent sac --preset gpu --env.triplet 0 --train.demo_envs 52) ;;
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
@@ -66,7 +69,7 @@ for job in "${jobs[@]}"; do
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
-    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_demos, sac_demos_triplet0, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
   d=$runs/$name-s$seed
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
