@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Stacking training runs for one GPU setup, all started at once (or one after another with SEQUENTIAL=1) in one call of under 10 minutes
-# (see lab/README.md); started at once, their wall clock is that of a shared GPU.
+# Stacking training runs for one GPU setup in one call of under 10 minutes (see lab/README.md), all
+# started at once, so their wall clock is that of a shared GPU, or one after another (SEQUENTIAL=1).
 # Usage, from the repository root: bash lab/stack_session.sh OUT_DIR BUDGET_S JOB:SEED [JOB:SEED ...]
 #   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S (no demonstrations; the
 #                    preset's curriculum starts 20 % of training episodes each with red held, with the open
