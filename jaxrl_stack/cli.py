@@ -8,6 +8,7 @@
     jaxrl-stack train ... --log tensorboard  # also TensorBoard event files (or wandb)
     jaxrl-stack train ... --devices all      # split the envs and batches over every local device
     jaxrl-stack eval --run-dir runs/x [--episodes 50] [--env.triplet 3] [--json] [--video]
+    jaxrl-stack eval --run-dir runs/sweep/seed_2    # one seed of a sweep
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -28,7 +29,7 @@ import time
 from pathlib import Path
 
 from jaxrl_stack.config import (ConfigError, PROFILES, compile_cache, env_spec, field_docs, load_run_config,
-                                parse_overrides, read_run_json, resolve)
+                                parse_overrides, read_run_json, resolve, sweep_seed_folder)
 
 COMPILE_CACHE_ENV = "JAXRL_COMPILE_CACHE"
 SAVE_EVERY_MINUTES = 10.0  # train.SAVE_EVERY_MINUTES, without importing JAX for --help
@@ -90,7 +91,7 @@ def _parser():
                        epilog="--env.NAME VALUE changes that env option of the run's saved config (e.g. "
                               "--env.triplet 3); everything else stays as trained. `jaxrl-stack list --env ENV` "
                               "shows the options.")
-    e.add_argument("--run-dir", required=True)
+    e.add_argument("--run-dir", required=True, help="a training run's folder, or one seed's of a sweep (D/seed_N)")
     e.add_argument("--episodes", type=int, default=10, help="evaluation episodes, run in parallel envs")
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode")
@@ -134,6 +135,9 @@ def _use_compile_cache(path):
 
 def _resume(args, rest):
     run_dir = Path(args.resume)
+    if sweep_seed_folder(run_dir):  # a sweep resumes as a whole, with every seed's state
+        raise ConfigError(f"{run_dir} is one seed of the sweep in {run_dir.parent}; resume the sweep: "
+                          f"--resume {run_dir.parent}")
     cfg = read_run_json(run_dir)
     given = rest + [f"--{k.replace('_', '-')}" for k in ("total_steps", "num_envs", "run_dir")
                     if getattr(args, k) is not None] + (["--overwrite"] if args.overwrite else [])
@@ -206,7 +210,8 @@ def _eval(args, rest):
     changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
     ckpt = run_dir / "checkpoint"
     if not ckpt.is_dir():
-        hint = ("; this is a sweep, whose checkpoints are in seed_N/checkpoint, and eval takes a single run"
+        hint = (f"; this is a sweep, whose checkpoints are in seed_N/checkpoint: evaluate one seed with "
+                f"--run-dir {run_dir / 'seed_N'}"
                 if any(run_dir.glob("seed_*/checkpoint"))
                 else "; runs save it at the end unless --train.checkpoint false")
         raise ConfigError(f"no checkpoint in {run_dir}{hint}")

@@ -7,6 +7,7 @@ import functools
 import importlib.resources
 import inspect
 import json
+import re
 import textwrap
 import tomllib
 import typing
@@ -305,15 +306,33 @@ def read_run_json(run_dir) -> dict:
     return cfg
 
 
+def sweep_seed_folder(run_dir) -> tuple[Path, int] | None:
+    """(the sweep's folder, the seed) when run_dir is the folder of one seed of a sweep: `seed_<s>`, with
+    no config.json of its own, inside a folder that has one; else None."""
+    run_dir = Path(run_dir)
+    match = re.fullmatch(r"seed_(\d+)", run_dir.name)
+    if not match or (run_dir / RUN_CONFIG).exists() or not (run_dir.parent / RUN_CONFIG).is_file():
+        return None
+    return run_dir.parent, int(match.group(1))
+
+
 def load_run_config(run_dir, overrides: dict | None = None) -> RunConfig:
     """The RunConfig saved in a run folder, checked as `resolve` checks a new run's.
 
-    `overrides` ({"env.triplet": "2"}) change options of the saved config, checked the same way;
-    everything else stays as saved. A missing, damaged or foreign config.json is a one-line
-    ConfigError naming the file.
+    A sweep's seed folder (`D/seed_3`) gives the sweep's config with that seed: the run that
+    `train --seed 3` with the same options makes. `overrides` ({"env.triplet": "2"}) change options
+    of the saved config, checked the same way; everything else stays as saved. A missing, damaged
+    or foreign config.json is a one-line ConfigError naming the file.
     """
-    cfg = read_run_json(run_dir)
-    path = Path(run_dir) / RUN_CONFIG
+    seed_folder = sweep_seed_folder(run_dir)
+    cfg = read_run_json(seed_folder[0] if seed_folder else run_dir)
+    path = (seed_folder[0] if seed_folder else Path(run_dir)) / RUN_CONFIG
+    if seed_folder:
+        first, count = cfg["seed"], cfg.get("seeds") or 0
+        if not first <= seed_folder[1] < first + count:
+            raise ConfigError(f"{run_dir} is not a seed of the run in {seed_folder[0]}: "
+                              + (f"its seeds are {first}..{first + count - 1}" if count else "it is not a sweep"))
+        cfg = dict(cfg, seed=seed_folder[1])
     saved = {f"{group}.{name}": value for group, key in (("agent", "agent_config"), ("env", "env_options"),
                                                          ("train", "train"))
              for name, value in cfg[key].items()}

@@ -148,3 +148,28 @@ def test_train_and_eval_end_to_end(tmp_path, capsys):
     assert {k: used[k] for k in ("env", "agent", "seed", "agent_config")} == \
         {k: saved[k] for k in ("env", "agent", "seed", "agent_config")}
     assert ev["return_std"] >= 0 and "success_rate" not in ev  # toy_point has no success metric
+
+
+def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
+    tiny = ["--env", "toy_point", "--agent", "sac", "--total-steps", "100", "--num-envs", "2", "--no-progress",
+            "--train.warmup_steps", "40", "--train.eval_every", "100", "--train.eval_episodes", "2",
+            "--agent.hidden", "16", "--agent.batch_size", "16", "--env.episode_length", "10"]
+    assert cli.main(["sweep", "--seeds", "2", "--seed", "3", "--run-dir", str(tmp_path / "sweep"), *tiny]) == 0
+    assert cli.main(["train", "--seed", "4", "--run-dir", str(tmp_path / "alone"), *tiny]) == 0
+    capsys.readouterr()
+    evals = {}
+    for name, folder in (("swept", tmp_path / "sweep" / "seed_4"), ("alone", tmp_path / "alone")):
+        assert cli.main(["eval", "--run-dir", str(folder), "--episodes", "3", "--env.episode_length", "12",
+                         "--json"]) == 0
+        evals[name] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    swept, alone = evals["swept"], evals["alone"]
+    assert swept["config"]["seed"] == 4 and swept["changed_env_options"] == {"episode_length": 12}
+    assert swept["config"] == alone["config"]
+    assert swept["return_mean"] == pytest.approx(alone["return_mean"], rel=1e-3, abs=1e-3)
+    # The sweep's own folder, a seed it did not run and a seed folder given to --resume: one line each.
+    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "sweep")])
+    assert "this is a sweep" in line and "seed_N" in line, line
+    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "sweep" / "seed_9")])
+    assert re.search(r"seed_9 is not a seed of the run in .*: its seeds are 3..4", line), line
+    line = _err(capsys, ["train", "--resume", str(tmp_path / "sweep" / "seed_3")])
+    assert "one seed of the sweep" in line and "--resume" in line, line
