@@ -11,7 +11,7 @@ the mean ± std over the group's seeds (run folders) of each seed's success rate
 `--episodes` episodes. Runs trained with demonstration envs (`--demos` on triplet 1, `--demos-on-all` on
 every triplet) and pixel policies (`--pixels`) are their own, labelled columns; the anchors
 are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
-triplet 1 (means of 5 seeds).
+triplet 1 (means of 5 seeds). A sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
 """
 from __future__ import annotations
 
@@ -59,6 +59,19 @@ def read_evals(*paths) -> dict:
             r = r.get("result", r)
             out[(str(r["run_dir"]), int(r["changed_env_options"]["triplet"]))] = r
     return out
+
+
+def seed_folders(run_dir, evals: dict | None = None) -> list[str]:
+    """The folders of one seed each that run_dir stands for: a sweep's seed_N folders (from its config.json,
+    or from the evaluations of them in `evals` when the folder is on another machine), else run_dir."""
+    cfg = Path(run_dir) / "config.json"
+    if cfg.is_file():
+        saved = json.loads(cfg.read_text())
+        if saved.get("seeds"):
+            return [str(Path(run_dir) / f"seed_{s}") for s in range(saved["seed"], saved["seed"] + saved["seeds"])]
+        return [str(run_dir)]
+    found = {d for d, _ in evals or {} if Path(d).parent == Path(run_dir) and Path(d).name.startswith("seed_")}
+    return sorted(found, key=lambda d: int(Path(d).name[len("seed_"):])) or [str(run_dir)]
 
 
 def from_evals(evals: dict):
@@ -156,8 +169,9 @@ def main(argv=None):
     for path in args.evals or ():
         if not Path(path).is_file():
             raise SystemExit(f"error: --evals {path} is not a file")
-    body = table(groups, args.episodes, args.oracle, args.compile_cache,
-                 from_evals(read_evals(*args.evals)) if args.evals else None)
+    evals = read_evals(*args.evals) if args.evals else None
+    groups = {name: [s for d in dirs for s in seed_folders(d, evals)] for name, dirs in groups.items()}
+    body = table(groups, args.episodes, args.oracle, args.compile_cache, from_evals(evals) if evals else None)
     runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
     no_plain = ("" if args.trained_on_1 or args.trained_on_all else
                 " Every run here trained with demonstration envs: no run without them is in the table.")

@@ -90,3 +90,26 @@ def test_evals_from_several_files_later_lines_win(tmp_path):
     text = out.read_text()
     assert "| 1 | 0.0 ± 0.0 (2 seeds) | 25.0 ± 5.0 (2 seeds) |" in text
     assert f"`{first}`, `{second}`, `{again}`" in text
+
+
+def test_a_sweep_folder_stands_for_its_seeds(tmp_path):
+    # A sweep's folder, here or known only from evaluations made elsewhere, is a group of its seed folders.
+    import json
+
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "config.json").write_text(json.dumps(dict(seed=3, seeds=2)))
+    (tmp_path / "single").mkdir()
+    (tmp_path / "single" / "config.json").write_text(json.dumps(dict(seed=3)))
+    assert stack_table.seed_folders(sweep) == [str(sweep / "seed_3"), str(sweep / "seed_4")]
+    assert stack_table.seed_folders(tmp_path / "single") == [str(tmp_path / "single")]
+    rows = [dict(run_dir=f"far/seed_{s}", changed_env_options={"triplet": k}, episodes=5,
+                 success_rate=0.1 * s, return_mean=10.0 * s) for s in (10, 2) for k in stack_table.TRIPLETS]
+    f = tmp_path / "evals.jsonl"
+    f.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert stack_table.seed_folders("far", stack_table.read_evals(f)) == ["far/seed_2", "far/seed_10"]
+    out = tmp_path / "page.md"
+    stack_table.main(["--trained-on-all", "far", "--evals", str(f), "--episodes", "5", "--out", str(out)])
+    text = out.read_text()
+    assert "| 1 | 60.0 ± 40.0 (2 seeds) | 60.0 ± 40.0 (2 seeds) |" in text
+    assert "trained on all: far/seed_2, far/seed_10" in text
