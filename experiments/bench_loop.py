@@ -5,10 +5,13 @@ For each --num-envs value, in one process: (1) env-steps/s of `envs.batch_step(e
 (act -> step -> replay add -> K updates) with updates running every step. Prints one
 JSON line per setting; the ratio train/env is the number to compare across machines. Each --variant
 KEY=VALUE[,KEY=VALUE] adds a row for the training program with those options too, timed in the same
-process against the same env rate.
+process against the same env rate. --seeds 1 3 also times each setting as a vmapped sweep of 3 seeds
+(one program, as `jaxrl-stack sweep --seeds 3` runs it): its `train_sps` counts the env steps of every
+seed, next to the one seed's.
 
     python experiments/bench_loop.py --env cheetah_run --agent sac --num-envs 128 1024 \
         --agent.batch_size 512 --train.updates_per_step 8 --variant train.sample_together=true
+    python experiments/bench_loop.py --env stack --agent sac --preset gpu --steps 20 --seeds 1 3
 """
 from __future__ import annotations
 
@@ -51,20 +54,20 @@ def env_rate(env, num_envs, steps, repeats=3):
     return num_envs * steps * spec.action_repeat / best
 
 
-def timed_runner(run_cfg, steps) -> Runner:
+def timed_runner(run_cfg, steps, seeds=1) -> Runner:
     """The training program of run_cfg in chunks of `steps` vectorised steps, the first of them all
-    warm-up, so later chunks run updates on every step. Built, not compiled: a bad setting raises
-    ConfigError here."""
+    warm-up, so later chunks run updates on every step; a vmapped sweep for seeds > 1. Built, not
+    compiled: a bad setting raises ConfigError here."""
     spec = envs.spec(envs.make(run_cfg.env, **run_cfg.env_options))
     per_iter = run_cfg.train.num_envs * spec.action_repeat
     cfg = dataclasses.replace(run_cfg.train, eval_every=steps * per_iter, warmup_steps=steps * per_iter,
                               total_steps=10 * steps * per_iter)
-    return Runner(dataclasses.replace(run_cfg, train=cfg))
+    return Runner(dataclasses.replace(run_cfg, train=cfg), seeds=seeds if seeds > 1 else 0)
 
 
 def train_rate(runner: Runner, repeats=2):
     cfg = runner.config.train
-    per_iter = runner.program.env_steps_per_iteration
+    per_iter = runner.program.env_steps_per_iteration * max(runner.seeds, 1)
     carry, m, best, compile_and_warm = training_chunks(runner, repeats)
     mem = None
     try:
@@ -73,8 +76,8 @@ def train_rate(runner: Runner, repeats=2):
     except Exception:
         pass
     return dict(train_sps=runner.program.steps_per_chunk * per_iter / best, first_chunk_s=compile_and_warm,
-                updates_per_s=runner.program.steps_per_chunk * cfg.updates_per_step / best,
-                peak_bytes=mem, updates=float(m["updates"]))
+                updates_per_s=runner.program.steps_per_chunk * cfg.updates_per_step * max(runner.seeds, 1) / best,
+                peak_bytes=mem, updates=float(jax.numpy.mean(m["updates"])))
 
 
 def main():
@@ -85,6 +88,8 @@ def main():
                    help="env counts to time (default: the preset's train.num_envs)")
     p.add_argument("--steps", type=int, default=50, help="vectorised steps per timed chunk")
     p.add_argument("--preset", default="cpu")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1],
+                   help="seed counts to time each setting at, as one vmapped sweep (default 1)")
     p.add_argument("--env-only", action="store_true")
     p.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
                    help="also time the training program with these options (repeatable)")
@@ -93,6 +98,8 @@ def main():
     for v in args.variant:
         if any("=" not in kv for kv in v.split(",")):
             p.error(f"--variant {v!r} must be KEY=VALUE[,KEY=VALUE], for example train.sample_together=true")
+    if any(k < 1 for k in args.seeds):
+        p.error(f"--seeds {' '.join(map(str, args.seeds))}: every seed count must be >= 1")
     variants = [{}] + [dict(kv.split("=", 1) for kv in v.split(",")) for v in args.variant]
     if args.env_only:
         variants = [{}]
@@ -101,22 +108,24 @@ def main():
             args.num_envs = [resolve(args.env, args.agent, 0, overrides, profile=args.preset).train.num_envs]
         runs = {n: [resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}, **variant),
                             profile=args.preset) for variant in variants] for n in args.num_envs}
-        runners = {n: [timed_runner(run, args.steps) for run in rs] for n, rs in runs.items()} \
-            if not args.env_only else {}
+        runners = {n: [[timed_runner(run, args.steps, k) for k in args.seeds] for run in rs]
+                   for n, rs in runs.items()} if not args.env_only else {}
     except ConfigError as e:
         raise SystemExit(f"error: {e}") from None
     for n in args.num_envs:
         env = envs.make(runs[n][0].env, **runs[n][0].env_options)
         env_sps = env_rate(env, n, args.steps)
         for i, (variant, run) in enumerate(zip(variants, runs[n])):
-            row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
-                       updates_per_step=run.train.updates_per_step,
-                       batch_size=agents.get(args.agent).batch_size(run.agent_config), variant=variant,
-                       env_sps=env_sps)
-            if not args.env_only:
-                row.update(train_rate(runners[n][i]))
-                row["train_over_env"] = row["train_sps"] / row["env_sps"]
-            print(json.dumps(row), flush=True)
+            for j, seeds in enumerate(args.seeds if not args.env_only else [1]):
+                row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
+                           updates_per_step=run.train.updates_per_step,
+                           batch_size=agents.get(args.agent).batch_size(run.agent_config), variant=variant,
+                           seeds=seeds, env_sps=env_sps)
+                if not args.env_only:
+                    row.update(train_rate(runners[n][i][j]))
+                    row["train_over_env"] = row["train_sps"] / row["env_sps"]
+                    row["train_sps_per_seed"] = row["train_sps"] / seeds
+                print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

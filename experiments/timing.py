@@ -27,7 +27,7 @@ def training_chunks(runner, repeats: int):
 
     carry = runner.init()
     if runner.program.pretrain is not None:
-        carry = carry.replace(pretrained=jnp.asarray(True))
+        carry = carry.replace(pretrained=jnp.ones_like(carry.pretrained))  # one flag per seed of a sweep
     start = time.perf_counter()
     carry, metrics = runner.chunk(carry)
     jax.block_until_ready(carry)

@@ -2,6 +2,8 @@
 # Stacking training runs for one GPU setup in one call of under 10 minutes (see lab/README.md), all
 # started at once, so their wall clock is that of a shared GPU, or one after another (SEQUENTIAL=1).
 # Usage, from the repository root: bash lab/stack_session.sh OUT_DIR BUDGET_S JOB:SEED [JOB:SEED ...]
+# JOB:SxK runs seeds S .. S+K-1 of a job as one vmapped program (jaxrl-stack sweep --seeds K --seed S), in
+# runs/stack/JOB-sSxK/seed_N.
 #   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S (no demonstrations; the
 #                    preset's curriculum starts 20 % of training episodes each with red held, with the open
 #                    gripper around it and with red held over blue)
@@ -51,8 +53,18 @@ demos=(--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)  # the 
 tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
             --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
             --train.total_steps 6144000 --train.eval_every 256000)  # the tdmpc_* jobs but their starts
+folders=() tops=()  # the run folders to evaluate (one per seed), and those to bring back (one per job)
 for job in "${jobs[@]}"; do
-  name=${job%%:*} seed=${job##*:}
+  name=${job%%:*} seed=${job##*:} count=0
+  if [[ $seed == *x* ]]; then count=${seed##*x} seed=${seed%%x*}; fi
+  tag=${job##*:} command=train seeds=()
+  tops+=("$name-s$tag")
+  if [ "$count" -gt 0 ]; then
+    command=sweep seeds=(--seeds "$count")
+    for ((i = seed; i < seed + count; i++)); do folders+=("$name-s$tag/seed_$i"); done
+  else
+    folders+=("$name-s$tag")
+  fi
   case $name in
     sac|sac_curriculum3) args=(--env stack --agent sac --preset gpu) ;;
     sac_curriculum) args=(--env stack --agent sac --preset gpu --env.above 0) ;;
@@ -71,36 +83,38 @@ for job in "${jobs[@]}"; do
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
-  d=$runs/$name-s$seed
+  d=$runs/$name-s$tag log=$out/$name-s$tag.log
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
-    echo "$d finished in an earlier call" > "$out/$name-s$seed.log"; continue
+    echo "$d finished in an earlier call" > "$log"; continue
   fi
-  if [ -f "$d/state.npz" ]; then start=(--resume "$d"); else start=("${args[@]}" --seed "$seed" --run-dir "$d" --overwrite); fi
-  ( t0=$(date +%s); timeout -k 30 $((budget + 40)) python3 -m jaxrl_stack.cli train "${start[@]}" \
-      --no-progress --time-limit "$budget" > "$out/$name-s$seed.log" 2>&1
-    echo "rc $? wall_s $(( $(date +%s) - t0 ))" >> "$out/$name-s$seed.log" ) &
+  if [ -f "$d/state.npz" ]; then
+    command=train start=(--resume "$d")
+  else
+    start=("${args[@]}" "${seeds[@]}" --seed "$seed" --run-dir "$d" --overwrite)
+  fi
+  ( t0=$(date +%s); timeout -k 30 $((budget + 40)) python3 -m jaxrl_stack.cli $command "${start[@]}" \
+      --no-progress --time-limit "$budget" > "$log" 2>&1
+    echo "rc $? wall_s $(( $(date +%s) - t0 ))" >> "$log" ) &
   if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
 done
 [ -z "${SEQUENTIAL:-}" ] && sleep 150 && nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
 wait
-folders=()
 for job in "${jobs[@]}"; do
-  folders+=("${job%%:*}-s${job##*:}")
   echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
 done
 if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once, each taking GPU memory as needed
   for f in "${folders[@]}"; do
     for k in 1 2 3 4 5; do
       XLA_PYTHON_CLIENT_PREALLOCATE=false python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k \
-        --episodes "$EVAL_EPISODES" --json 2>>"$out/eval-$f.log" | tail -n 1 > "$out/eval-$f-$k.json" &
+        --episodes "$EVAL_EPISODES" --json 2>>"$out/eval-${f//\//-}.log" | tail -n 1 > "$out/eval-${f//\//-}-$k.json" &
     done
   done
   wait
-  for f in "${folders[@]}"; do cat "$out/eval-$f"-?.json >> "$out/evals.jsonl"; rm "$out/eval-$f"-?.json; done
+  for f in "${folders[@]}"; do cat "$out/eval-${f//\//-}"-?.json >> "$out/evals.jsonl"; rm "$out/eval-${f//\//-}"-?.json; done
 fi
 # One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
 du -sh "$runs"/*/* | sort -h | tail -n 8
-tar -C "$runs" --exclude state.npz -czf "$out/runs.tar.gz" "${folders[@]}"
+tar -C "$runs" --exclude state.npz -czf "$out/runs.tar.gz" "${tops[@]}"
 split -b 15M "$out/runs.tar.gz" "$out/runs.tar.gz.part-" && rm "$out/runs.tar.gz"  # files come back up to 16 MiB each
 tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)
 # A call brings back at most 8 files of 64 MiB together: the first pieces of a larger archive come
