@@ -24,6 +24,7 @@
 #                    every 256k env steps
 #   tdmpc_curriculum:S the tdmpc_prior job with the sac preset's curriculum instead of demonstrations
 #                    (--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)
+#   tdmpc_curriculum_norm:S the tdmpc_curriculum job with standardised observations (--agent.obs_norm true)
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
 #                    frames per vectorised step
@@ -53,6 +54,7 @@ demos=(--train.demo_envs 52 --env.held 0 --env.pregrasp 0 --env.above 0)  # the 
 tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --train.num_envs 1024
             --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
             --train.total_steps 6144000 --train.eval_every 256000)  # the tdmpc_* jobs but their starts
+curriculum=(--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)  # the sac preset's starts
 folders=() tops=()  # the run folders to evaluate (one per seed), and those to bring back (one per job)
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:} count=0
@@ -77,11 +79,12 @@ for job in "${jobs[@]}"; do
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;
-    tdmpc_curriculum) args=("${tdmpc_wide[@]}" --train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2) ;;
+    tdmpc_curriculum) args=("${tdmpc_wide[@]}" "${curriculum[@]}") ;;
+    tdmpc_curriculum_norm) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.obs_norm true) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
-    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, tdmpc, tdmpc_prior, tdmpc_curriculum, tdmpc_curriculum_norm, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again

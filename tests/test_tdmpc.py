@@ -196,3 +196,32 @@ def test_bad_config_names_the_value():
                      action_repeat=1)
     with pytest.raises(ValueError, match="state observations"):
         tdmpc.init(jax.random.PRNGKey(0), pixels, SMALL)
+
+
+@pytest.mark.parametrize("obs_norm", [True, False])
+def test_obs_norm_makes_learning_and_planning_blind_to_the_observations_scale(obs_norm):
+    """With obs_norm, an agent trained and acting on 10 obs + 3 is the agent trained and acting on obs:
+    the standardised inputs are the same. Without it the two differ."""
+    config = tdmpc.Config(**{**SMALL.__dict__, "obs_norm": obs_norm})
+    batch = _fixed_batch(jax.random.PRNGKey(1), tdmpc.sequence_length(config), config.batch_size)
+    scaled = dict(batch, obs=10.0 * batch["obs"] + 3.0)
+    obs = jax.random.normal(jax.random.PRNGKey(5), (N, OBS))
+    update, act = jax.jit(tdmpc.update), jax.jit(lambda *a: tdmpc.act(*a, False))
+    plain = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)
+    moved = plain
+    for i in range(3):
+        plain, m_plain = update(plain, batch, jax.random.PRNGKey(i))
+        moved, m_moved = update(moved, scaled, jax.random.PRNGKey(i))
+    carry = tdmpc.init_carry(plain, N)
+    a_plain, _ = act(plain, carry, obs, jnp.ones(N), jax.random.PRNGKey(7))
+    a_moved, _ = act(moved, carry, 10.0 * obs + 3.0, jnp.ones(N), jax.random.PRNGKey(7))
+    same = [np.allclose(x, y, rtol=1e-3, atol=1e-4) for x, y in
+            zip(jax.tree.leaves(plain.world), jax.tree.leaves(moved.world))]
+    if obs_norm:
+        assert all(same)
+        np.testing.assert_allclose(a_moved, a_plain, atol=1e-3)
+        np.testing.assert_allclose(m_moved["total_loss"], m_plain["total_loss"], rtol=1e-3)
+        np.testing.assert_allclose(moved.obs_stats["mean"], 10.0 * plain.obs_stats["mean"] + 3.0, rtol=1e-4)
+    else:
+        assert plain.obs_stats is None and not all(same)
+        assert np.abs(np.asarray(a_moved - a_plain)).max() > 1e-2

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxrl_stack.agents import Agent
+from jaxrl_stack.agents import Agent, sac
 from jaxrl_stack.networks import MLP, SimNorm, ensemble
 
 
@@ -102,6 +102,10 @@ class Config:
     """TD-MPC2 SimNorm latent: softmax over groups of this size (0: off; TD-MPC2 uses 8)."""
     num_q: int = 2
     """Q heads; targets and values use the min of two heads, drawn at random when there are more (TD-MPC2: 5)."""
+    obs_norm: bool = False
+    """Standardise observations before the encoder by the running mean and variance of every replayed batch
+    (SAC's `obs_norm`): for state vectors whose entries differ in scale, such as the stacking task's
+    centimetre offsets in metres next to its quaternions. Off, as in TD-MPC."""
 
 
 # ----------------------------------------------------------------------------- networks
@@ -178,6 +182,7 @@ class AgentState:
     world_opt: Any
     policy_opt: Any
     step: jax.Array  # int32 [] gradient updates done
+    obs_stats: Any  # dict(count, mean, var) of the observations with obs_norm, else None
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
@@ -225,7 +230,8 @@ def init(key, spec, config: Config) -> AgentState:
     tx = _optimizer(config)
     return AgentState(world=world_params, policy=policy_params, target=world_params,
                       world_opt=tx.init(world_params), policy_opt=tx.init(policy_params),
-                      step=jnp.zeros((), jnp.int32), config=config, spec=spec)
+                      step=jnp.zeros((), jnp.int32), obs_stats=sac.init_stats(config, obs_shape[-1]),
+                      config=config, spec=spec)
 
 
 def sequence_length(config: Config) -> int:
@@ -357,7 +363,7 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
         k_a, k_q = jax.random.split(k)
         return _min_two(world.apply(wp, z, policy_action(z, k_a), method=World.q), k_q)
 
-    z = world.apply(wp, _flat_obs(obs), method=World.encode)
+    z = world.apply(wp, sac.normalize(state.obs_stats, _flat_obs(obs)), method=World.encode)
     init_mean = _warm_start(carry, first)
     if explore and not c.plan_explore:
         prior = policy.apply(pp, z)
@@ -435,7 +441,10 @@ def policy_loss(policy_params, state: AgentState, zs, weight, key):
 def update(state: AgentState, batch, key):
     c = state.config
     tx = _optimizer(c)
-    seq = _sequences(batch, c)
+    obs = _flat_obs(batch["obs"])  # [H+1, B, D]; with obs_norm its rows in the episode update the statistics
+    stats = sac.update_stats(state.obs_stats, obs.reshape(-1, obs.shape[-1]), batch["mask"].reshape(-1))
+    state = state.replace(obs_stats=stats)
+    seq = _sequences(dict(batch, obs=sac.normalize(stats, obs)), c)
     k_world, k_policy = jax.random.split(key)
 
     (_, (metrics, zs)), grads = jax.value_and_grad(world_loss, has_aux=True)(state.world, state, seq, k_world)
