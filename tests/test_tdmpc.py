@@ -206,7 +206,8 @@ def test_obs_norm_makes_learning_and_planning_blind_to_the_observations_scale(ob
     batch = _fixed_batch(jax.random.PRNGKey(1), tdmpc.sequence_length(config), config.batch_size)
     scaled = dict(batch, obs=10.0 * batch["obs"] + 3.0)
     obs = jax.random.normal(jax.random.PRNGKey(5), (N, OBS))
-    update, act = jax.jit(tdmpc.update), jax.jit(lambda *a: tdmpc.act(*a, False))
+    # Off, the config is SMALL's, so the module's compiled functions serve.
+    update, act = (jax.jit(tdmpc.update), jax.jit(lambda *a: tdmpc.act(*a, False))) if obs_norm else (UPDATE, ACT_EVAL)
     plain = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)
     moved = plain
     for i in range(3):
