@@ -67,7 +67,8 @@ def timed_runner(run_cfg, steps, seeds=1) -> Runner:
 
 def train_rate(runner: Runner, repeats=2):
     cfg = runner.config.train
-    per_iter = runner.program.env_steps_per_iteration * max(runner.seeds, 1)
+    seeds = max(runner.seeds, 1)  # a sweep's chunk steps every seed
+    per_iter = runner.program.env_steps_per_iteration * seeds
     carry, m, best, compile_and_warm = training_chunks(runner, repeats)
     mem = None
     try:
@@ -76,7 +77,7 @@ def train_rate(runner: Runner, repeats=2):
     except Exception:
         pass
     return dict(train_sps=runner.program.steps_per_chunk * per_iter / best, first_chunk_s=compile_and_warm,
-                updates_per_s=runner.program.steps_per_chunk * cfg.updates_per_step * max(runner.seeds, 1) / best,
+                updates_per_s=runner.program.steps_per_chunk * cfg.updates_per_step * seeds / best,
                 peak_bytes=mem, updates=float(jax.numpy.mean(m["updates"])))
 
 

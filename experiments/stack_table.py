@@ -64,12 +64,13 @@ def read_evals(*paths) -> dict:
 def seed_folders(run_dir, evals: dict | None = None) -> list[str]:
     """The folders of one seed each that run_dir stands for: a sweep's seed_N folders (from its config.json,
     or from the evaluations of them in `evals` when the folder is on another machine), else run_dir."""
+    from jaxrl_stack import loggers
+
     cfg = Path(run_dir) / "config.json"
     if cfg.is_file():
         saved = json.loads(cfg.read_text())
-        if saved.get("seeds"):
-            return [str(Path(run_dir) / f"seed_{s}") for s in range(saved["seed"], saved["seed"] + saved["seeds"])]
-        return [str(run_dir)]
+        seeds = range(saved["seed"], saved["seed"] + saved["seeds"]) if saved.get("seeds") else None
+        return [str(d) for d in loggers.seed_folders(run_dir, seeds)]
     found = {d for d, _ in evals or {} if Path(d).parent == Path(run_dir) and Path(d).name.startswith("seed_")}
     return sorted(found, key=lambda d: int(Path(d).name[len("seed_"):])) or [str(run_dir)]
 

@@ -325,12 +325,13 @@ def load_run_config(run_dir, overrides: dict | None = None) -> RunConfig:
     or foreign config.json is a one-line ConfigError naming the file.
     """
     seed_folder = sweep_seed_folder(run_dir)
-    cfg = read_run_json(seed_folder[0] if seed_folder else run_dir)
-    path = (seed_folder[0] if seed_folder else Path(run_dir)) / RUN_CONFIG
+    config_dir = seed_folder[0] if seed_folder else Path(run_dir)
+    cfg = read_run_json(config_dir)
+    path = config_dir / RUN_CONFIG
     if seed_folder:
         first, count = cfg["seed"], cfg.get("seeds") or 0
         if not first <= seed_folder[1] < first + count:
-            raise ConfigError(f"{run_dir} is not a seed of the run in {seed_folder[0]}: "
+            raise ConfigError(f"{run_dir} is not a seed of the run in {config_dir}: "
                               + (f"its seeds are {first}..{first + count - 1}" if count else "it is not a sweep"))
         cfg = dict(cfg, seed=seed_folder[1])
     saved = {f"{group}.{name}": value for group, key in (("agent", "agent_config"), ("env", "env_options"),

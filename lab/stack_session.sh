@@ -113,13 +113,14 @@ for job in "${jobs[@]}"; do
 done
 if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once, each taking GPU memory as needed
   for f in "${folders[@]}"; do
+    e=$out/eval-${f//\//-}  # a sweep's seed folder, JOB-sSxK/seed_N, as one file name
     for k in 1 2 3 4 5; do
       XLA_PYTHON_CLIENT_PREALLOCATE=false python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k \
-        --episodes "$EVAL_EPISODES" --json 2>>"$out/eval-${f//\//-}.log" | tail -n 1 > "$out/eval-${f//\//-}-$k.json" &
+        --episodes "$EVAL_EPISODES" --json 2>>"$e.log" | tail -n 1 > "$e-$k.json" &
     done
   done
   wait
-  for f in "${folders[@]}"; do cat "$out/eval-${f//\//-}"-?.json >> "$out/evals.jsonl"; rm "$out/eval-${f//\//-}"-?.json; done
+  for f in "${folders[@]}"; do e=$out/eval-${f//\//-}; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
 fi
 # One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
 du -sh "$runs"/*/* | sort -h | tail -n 8
