@@ -9,7 +9,8 @@ that command's output, one per folder and triplet (each carries its `run_dir` an
 `changed_env_options`), for folders evaluated on another machine, perhaps in several calls. A cell is
 the mean ± std over the group's seeds (run folders) of each seed's success rate and mean return over
 `--episodes` episodes. Runs trained with demonstration envs (`--demos` on triplet 1, `--demos-on-all` on
-every triplet) and pixel policies (`--pixels`) are their own, labelled columns; the anchors
+every triplet), pixel policies (`--pixels`) and variants (`--column LABEL RUN_DIR ...`) are their own,
+labelled columns; the anchors
 are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
 triplet 1 (means of 5 seeds). A sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
 """
@@ -145,6 +146,9 @@ def main(argv=None):
                    help="pixel policies trained on triplet 1 (their own column, labelled by --pixels-label)")
     p.add_argument("--pixels-label", default="pixels, trained on 1",
                    help="the pixel column's name, which should say what saw the state in training")
+    p.add_argument("--column", nargs="+", action="append", default=[], metavar="LABEL_THEN_RUN_DIRS",
+                   help="one more column of runs: its label, then its run folders (repeatable), for a variant "
+                   "such as other widths, labelled by what it changed")
     p.add_argument("--evals", nargs="+", default=None, metavar="FILE",
                    help="read the folders' results from files of JSON lines of `jaxrl-stack eval --json` instead "
                    "of running")
@@ -156,15 +160,26 @@ def main(argv=None):
                    "trained with), printed under the page's header")
     p.add_argument("--out", default="docs/stack_results.md")
     args = p.parse_args(argv)
-    groups = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all,
-              "trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all}
-    if args.pixels_label in groups:
+    fixed = {"trained on 1": args.trained_on_1, "trained on all": args.trained_on_all}
+    demos = {"trained on 1 + demos": args.demos, "trained on all + demos": args.demos_on_all}
+    taken = [*fixed, *demos]
+    if args.pixels_label in taken:
         raise SystemExit(f"error: --pixels-label {args.pixels_label!r} is another column's name; any name but "
-                         f"{', '.join(map(repr, groups))}")
-    groups[args.pixels_label] = args.pixels
+                         f"{', '.join(map(repr, taken))}")
+    taken.append(args.pixels_label)
+    variants = {}  # after the plain columns, before those with demonstrations
+    for label, *dirs in args.column:
+        if label in taken:
+            raise SystemExit(f"error: --column {label!r} is another column's name; any name but "
+                             f"{', '.join(map(repr, taken))}")
+        if not dirs:
+            raise SystemExit(f"error: --column {label!r} has no run folders; give its label, then its folders")
+        taken.append(label)
+        variants[label] = dirs
+    groups = {**fixed, **variants, **demos, args.pixels_label: args.pixels}
     if not any(groups.values()):
         raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all, --demos, "
-                         "--demos-on-all or --pixels)")
+                         "--demos-on-all, --pixels or --column)")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
     for path in args.evals or ():

@@ -113,3 +113,27 @@ def test_a_sweep_folder_stands_for_its_seeds(tmp_path):
     text = out.read_text()
     assert "| 1 | 60.0 ± 40.0 (2 seeds) | 60.0 ± 40.0 (2 seeds) |" in text
     assert "trained on all: far/seed_2, far/seed_10" in text
+
+
+def test_a_variant_is_its_own_labelled_column(tmp_path, capsys):
+    # --column LABEL DIRS... adds a column after the fixed ones; a clash with another column's name is an error.
+    import json
+
+    import pytest
+
+    f = tmp_path / "evals.jsonl"
+    f.write_text("".join(json.dumps(dict(run_dir=run, changed_env_options={"triplet": k}, episodes=5,
+                                         success_rate=rate, return_mean=100.0 * rate)) + "\n"
+                         for run, rate in (("c", 0.2), ("w", 0.6)) for k in stack_table.TRIPLETS))
+    out = tmp_path / "page.md"
+    stack_table.main(["--trained-on-all", "c", "--column", "trained on all, wide", "w", "--evals", str(f),
+                      "--episodes", "5", "--out", str(out)])
+    text = out.read_text()
+    header = text.split("| triplet |")[1].splitlines()[0]
+    assert "| trained on all: return | trained on all, wide: success % | trained on all, wide: return |" in header
+    assert "| 4 | 20.0 (1 seed) | 20.0 (1 seed) | 60.0 (1 seed) | 60.0 (1 seed) | 79.9 |" in text
+    assert "trained on all, wide: w" in text
+    with pytest.raises(SystemExit, match="'trained on all' is another column's name"):
+        stack_table.main(["--column", "trained on all", "w", "--evals", str(f), "--episodes", "5", "--out", str(out)])
+    with pytest.raises(SystemExit, match="has no run folders"):
+        stack_table.main(["--column", "lonely", "--evals", str(f), "--episodes", "5", "--out", str(out)])
