@@ -73,13 +73,19 @@ def test_shipped_presets_name_only_real_options():
     ("sac", "stack", "sac_gpu_preset_s3_config.json"),
     ("dagger", "stack_pixels", "dagger_pixels_gpu_preset_s0_config.json"),
 ])
-def test_stacking_gpu_presets_are_the_measured_configurations(agent, env, saved):
+def test_stacking_gpu_presets_are_the_measured_configurations(agent, env, saved, tmp_path):
     """`make train ENV=... AGENT=... PRESET=gpu` resolves to the configuration of the GPU runs that
     docs/results/stacking.md reports for it (their saved config.json, seed apart), so a preset cannot
-    change without its runs being measured again."""
-    run = json.loads((ROOT / "experiments/results/stack_learning" / saved).read_text())
+    change without its runs being measured again. The saved file is read as a run folder's is: an
+    option added since then has its default there, which must also be the preset's."""
+    text = (ROOT / "experiments/results/stack_learning" / saved).read_text()
+    (tmp_path / "config.json").write_text(text)
+    run = json.loads(text)
+    measured = json.loads(json.dumps(config.load_run_config(tmp_path).to_json()))
+    for group in ("env_options", "agent_config", "train"):  # nothing measured is missing or renamed now
+        assert set(run[group]) <= set(measured[group]), group
     now = json.loads(json.dumps(resolve(env, agent, seed=run["seed"], profile="gpu").to_json()))
-    assert now == {key: run[key] for key in now}
+    assert now == {key: measured[key] for key in now}
 
 
 @pytest.mark.parametrize("text, pattern", [

@@ -9,6 +9,7 @@ of the wrapped env (auto-reset included) with both curriculum starts on.
 from __future__ import annotations
 
 import functools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -303,7 +304,9 @@ def test_eval_options_resets_the_curriculum():
     assert envs.eval_options("stack", train) == {"triplet": 0, "pregrasp": 0.0, "held": 0.0, "above": 0.0,
                                                  "sparse": True}
     assert envs.eval_options("stack_pixels", {"size": 32, "pregrasp": 1.0}) == {"size": 32, "pregrasp": 0.0}
-    assert set(envs.training_only("stack")) == {"pregrasp", "held", "above"}
+    assert set(envs.training_only("stack")) == {"pregrasp", "held", "above", "triplet_weights"}
+    weighted = dict(train, triplet_weights=(1.0, 1.0, 1.0, 2.0, 2.0))  # evaluation draws the triplets uniformly
+    assert envs.eval_options("stack", weighted)["triplet_weights"] == (1.0,) * 5
     assert envs.eval_options("cheetah_run", {"episode_steps": 10}) == {"episode_steps": 10}
     assert envs.make("stack", **envs.eval_options("stack", train)).unwrapped.pregrasp == 0.0
     with pytest.raises(ValueError, match="unknown env"):
@@ -315,3 +318,37 @@ def test_eval_options_resets_the_curriculum():
     run = resolve("stack", "sac", overrides={"env.held": 0.3, "env.above": 0.3, "env.triplet": 2}, profile=None)
     task = evaluation_env(run).unwrapped
     assert (task.held, task.above, task.pregrasp, task.triplet) == (0.0, 0.0, 0.0, 2)
+
+
+def test_triplet_weights_draw_in_proportion_and_equal_weights_draw_as_none():
+    from envs.stack.task import draw_triplet, triplet_logits
+
+    keys = jax.random.split(jax.random.PRNGKey(5), 4000)
+    logits = triplet_logits((0.0, 0.0, 1.0, 0.0, 3.0), 5)
+    drawn = np.asarray(jax.vmap(lambda k: draw_triplet(k, logits, 5))(keys))
+    assert set(drawn.tolist()) == {2, 4}  # weight 0 is never drawn
+    assert abs(np.mean(drawn == 4) - 0.75) < 0.03  # about 4 standard deviations of 4000 draws
+    # Equal weights are the uniform draw itself, key for key, so runs without weights keep their draws.
+    assert triplet_logits((2, 2, 2, 2, 2), 5) is None and triplet_logits(None, 5) is None
+    uniform = jax.vmap(lambda k: draw_triplet(k, None, 5))(keys)
+    np.testing.assert_array_equal(uniform, jax.vmap(lambda k: jax.random.randint(k, (), 0, 5))(keys))
+
+
+@pytest.mark.parametrize("options,needle", [
+    (dict(triplet=0, triplet_weights=(1.0, 2.0)), "five non-negative numbers"),
+    (dict(triplet=0, triplet_weights=(1.0, -1.0, 1.0, 1.0, 1.0)), "five non-negative numbers"),
+    (dict(triplet=0, triplet_weights=(0.0,) * 5), "not all 0"),
+    (dict(triplet=2, triplet_weights=(1.0, 1.0, 1.0, 2.0, 2.0)), "env.triplet=0 (a drawn triplet) or equal weights"),
+])
+def test_bad_triplet_weights_are_one_line(options, needle):
+    with pytest.raises(ValueError, match=re.escape(needle)) as e:
+        envs.make("stack", **options)
+    assert "\n" not in str(e.value) and "env.triplet_weights=" in str(e.value)
+
+
+def test_a_weighted_mixture_resets_into_its_weighted_triplets():
+    env = envs.make("stack", triplet=0, triplet_weights=(0.0, 0.0, 0.0, 1.0, 3.0))
+    start = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 64))
+    drawn = np.asarray(start.info["triplet"])
+    assert set(drawn.tolist()) == {4, 5} and 32 < np.sum(drawn == 5) < 60  # 3 in 4 of 64 draws, within 4 std
+    np.testing.assert_allclose(start.obs[:, L.HALF_EXTENTS], _half_extents(drawn), rtol=1e-6)

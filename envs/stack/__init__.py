@@ -63,7 +63,9 @@ the pads with the fingers commanded closed; `above` is the probability that it
 starts with that grasp over blue's centre, red's bottom 0.5-2.5 cm above blue's
 top, so that opening the fingers stacks red. The starts are drawn per episode
 in reset with jax.random, at rest (held: within 0.1 mm of its equilibrium),
-and work under any triplet. Their sum is at most 1.
+and work under any triplet. Their sum is at most 1. `triplet_weights`
+(training-only, with triplet 0) draws the triplets in proportion to five
+weights instead of uniformly, so that harder triplets can be seen more often.
 
 Physics: timestep 10 ms, 5 substeps per 50 ms control step (20 Hz),
 semi-implicit Euler with `eulerdamp` disabled, Newton solver with 4
@@ -107,7 +109,8 @@ from envs import core
 TRIPLET_CHOICES = (0, 1, 2, 3, 4, 5)
 # Options that only shape training (a curriculum over initial states); evaluation runs them at their
 # defaults, which are the true task. See envs.eval_options.
-TRAINING_ONLY = ("pregrasp", "held", "above")
+TRAINING_ONLY = ("pregrasp", "held", "above", "triplet_weights")
+UNIFORM = (1.0, 1.0, 1.0, 1.0, 1.0)
 
 OPTION_DOCS = {
     "triplet": "Which RGB-Stacking triplet of red / green / blue objects to stack (shapes in envs.stack); "
@@ -121,6 +124,8 @@ OPTION_DOCS = {
     "above": "Training only: probability that an episode starts with red in the closed gripper over blue, "
              "0.5-2.5 cm above it, so that opening the fingers stacks it (curriculum; evaluation uses 0); "
              "pregrasp + held + above <= 1.",
+    "triplet_weights": "Training only, with triplet 0: the five triplets' relative draw frequencies, for example "
+                       "1,1,1,2,2 to draw triplets 4 and 5 twice as often (evaluation draws uniformly).",
 }
 
 
@@ -131,7 +136,7 @@ def _probability(name: str, value) -> float:
 
 
 def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-         above: float = 0.0):
+         above: float = 0.0, triplet_weights: tuple = UNIFORM):
     """The wrapped stacking env (20 Hz control, no action repeat)."""
     if triplet not in TRIPLET_CHOICES or isinstance(triplet, bool):
         raise ValueError(f"env.triplet={triplet!r} is not valid; valid choices: {', '.join(map(str, TRIPLET_CHOICES))} "
@@ -144,7 +149,17 @@ def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregr
     if pregrasp + held + above > 1.0:
         raise ValueError(f"env.pregrasp={pregrasp!r} plus env.held={held!r} plus env.above={above!r} is more than 1; "
                          "valid choices: probabilities whose sum is at most 1")
+    weights = tuple(triplet_weights) if isinstance(triplet_weights, (tuple, list)) else None
+    if (weights is None or len(weights) != len(UNIFORM) or any(isinstance(w, bool) or not isinstance(w, (int, float))
+                                                                or not 0.0 <= w < float("inf") for w in weights)
+            or sum(weights) <= 0):
+        raise ValueError(f"env.triplet_weights={triplet_weights!r} is not valid; valid choices: five non-negative "
+                         "numbers, not all 0, for example 1,1,1,2,2")
+    if triplet != 0 and len(set(weights)) > 1:
+        raise ValueError(f"env.triplet_weights={triplet_weights!r} with env.triplet={triplet} is not valid; valid "
+                         "choices: env.triplet=0 (a drawn triplet) or equal weights")
     from envs.stack.task import StackEnv
 
-    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held, above=above)
+    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held, above=above,
+                   triplet_weights=weights if triplet == 0 else None)
     return core.wrap(env, episode_length=episode_steps, action_repeat=1)

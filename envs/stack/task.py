@@ -50,17 +50,39 @@ def _quat_to_mat(q):
     ])
 
 
+def triplet_logits(weights, count: int):
+    """Log-weights of the `count` triplets an episode draws from, or None for a uniform draw (also when
+    every weight is equal, so that equal weights draw as no weights do)."""
+    if weights is None:
+        return None
+    w = np.asarray(weights, np.float64)
+    if w.shape != (count,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ValueError(f"triplet_weights={weights!r}: expected {count} non-negative weights, not all 0")
+    if np.all(w == w[0]):
+        return None
+    with np.errstate(divide="ignore"):
+        return np.log(w / w.sum()).astype(np.float32)
+
+
+def draw_triplet(key, logits, count: int):
+    """The index of an episode's triplet: uniform when `logits` is None, else in proportion to exp(logits)."""
+    if logits is None:
+        return jax.random.randint(key, (), 0, count)
+    return jax.random.categorical(key, jnp.asarray(logits)).astype(jnp.int32)
+
+
 class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-                 above: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
+                 above: float = 0.0, triplet_weights=None, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
                  cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
         """Physics arguments are for experiments; `envs.stack.make` uses the defaults.
 
-        triplet 0 draws one of the five triplets per episode (envs.stack.mixture);
-        `pregrasp`, `held` and `above` are the probabilities of the curriculum's
-        starts (see `reset`).
+        triplet 0 draws one of the five triplets per episode (envs.stack.mixture),
+        uniformly or, given `triplet_weights` (five non-negative numbers), in
+        proportion to them; `pregrasp`, `held` and `above` are the probabilities
+        of the curriculum's starts (see `reset`).
         """
         self.triplet = triplet
         self.sparse = sparse
@@ -70,6 +92,7 @@ class StackEnv:
         physics = (timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
         # The triplets an episode can draw (info["triplet"] is one of them; its position here indexes the tables).
         self.triplet_ids = tuple(TRIPLETS) if triplet == 0 else (triplet,)
+        self.triplet_logits = triplet_logits(triplet_weights, len(self.triplet_ids))
         if triplet == 0:
             self.mixture = Mixture(TRIPLETS, *physics)
             self.mj_model = self.mixture.mj_model
@@ -148,7 +171,7 @@ class StackEnv:
         if self.mixture is None:
             index = 0
         else:
-            index = jax.random.randint(k_triplet, (), 0, len(self.triplet_ids))
+            index = draw_triplet(k_triplet, self.triplet_logits, len(self.triplet_ids))
         half = self._half(index)
         radius = self._radius_all[0] if self.mixture is None else jnp.asarray(self._radius_all)[index]
         # Each object gets its own quadrant of the workspace, jittered as far as
