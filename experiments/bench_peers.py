@@ -160,10 +160,11 @@ def brax_settings(args, num_envs: int) -> dict:
         deterministic_eval=True)
 
 
-def log_row(framework: str, num_envs: int, row: dict):
-    """Progress on stderr: one line per evaluation."""
+def log_row(framework: str, num_envs: int, row: dict, sps=None):
+    """Progress on stderr: one line per evaluation, with the training rate of the interval before it."""
+    rate = f", {sps:,.0f} training env-steps/s" if sps is not None else ""
     print(f"{framework} {num_envs} envs: {row['env_steps']:,} env steps, {row['wall_s']:.1f} s, "
-          f"eval return {row['eval_return']:.1f}", file=sys.stderr, flush=True)
+          f"eval return {row['eval_return']:.1f}{rate}", file=sys.stderr, flush=True)
 
 
 def run_ours(run) -> dict:
@@ -186,7 +187,7 @@ def run_ours(run) -> dict:
         chunk_sps.append(runner.env_steps_per_chunk / ev.chunk_s)
         rows.append(dict(env_steps=ev.env_steps, wall_s=time.perf_counter() - start,
                          eval_return=float(ev.metrics["eval_return"])))
-        log_row("ours", run.train.num_envs, rows[-1])
+        log_row("ours", run.train.num_envs, rows[-1], chunk_sps[-1])
 
     runner.run(carry, [record], log=lambda m: print(m, file=sys.stderr, flush=True))
     return dict(rows=rows, interval_sps=chunk_sps, compile_s=compile_s)
@@ -203,10 +204,11 @@ def run_brax(env, settings: dict, critic_layer_norm: bool) -> dict:
 
     def progress(step, metrics):
         now = time.perf_counter()
-        if "training/sps" in metrics:
-            interval_sps.append(float(metrics["training/sps"]))
+        sps = float(metrics["training/sps"]) if "training/sps" in metrics else None
+        if sps is not None:
+            interval_sps.append(sps)
         rows.append(dict(env_steps=int(step), wall_s=now - start, eval_return=float(metrics["eval/episode_reward"])))
-        log_row("brax", settings["num_envs"], rows[-1])
+        log_row("brax", settings["num_envs"], rows[-1], sps)
 
     network = functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=HIDDEN,
                                 q_network_layer_norm=critic_layer_norm)
@@ -366,12 +368,14 @@ def main(argv=None):
             results["brax"] = dict(run_brax(brax_env(), settings, args.critic_layer_norm),
                                    settings=dict(settings, hidden_layer_sizes=HIDDEN,
                                                  q_network_layer_norm=args.critic_layer_norm))
+            if args.out:  # Brax's line alone, in case ours is cut short
+                write_out(Path(args.out), lines + summarise(results, n, args, device, shim), args, device)
         if "ours" in args.frameworks:
             results["ours"] = dict(run_ours(ours[n]), settings=ours[n].to_json())
         for line in summarise(results, n, args, device, shim):
             print(json.dumps(line), flush=True)
             lines.append(line)
-        if args.out:  # after each env count, so that a run cut short keeps what it measured
+        if args.out:  # after each framework, so that a run cut short keeps what it measured
             write_out(Path(args.out), lines, args, device)
     print(f"\n{table(lines)}\n\nNot matched:\n{not_matched()}")
     return 0

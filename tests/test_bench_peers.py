@@ -73,6 +73,10 @@ def test_main_runs_both_frameworks_and_prints_every_field(monkeypatch, capsys, t
     monkeypatch.setattr(bench, "brax_env", PointMassForBrax)
     monkeypatch.setattr(bench, "our_env_options", lambda length: {"env.episode_length": length})
     out = tmp_path / "peers.md"
+    written = []  # the frameworks of the page at each write: Brax's alone first, in case ours is cut short
+    real_write = bench.write_out
+    monkeypatch.setattr(bench, "write_out", lambda o, lines, *a: (written.append([x["framework"] for x in lines]),
+                                                                  real_write(o, lines, *a)))
     # 256 envs: 2 vectorised steps fill the replay with one batch, 2 more train (8 updates of 512 each).
     assert bench.main(["--num-envs", "256", "--total-steps", "768", "--warmup-steps", "512", "--num-evals", "2",
                        "--eval-episodes", "2", "--episode-length", "20", "--out", str(out)]) == 0
@@ -90,5 +94,6 @@ def test_main_runs_both_frameworks_and_prints_every_field(monkeypatch, capsys, t
     assert (train["updates_per_step"], train["num_envs"]) == (8, 256)
     assert ours["sps_ratio"] == pytest.approx(ours["train_sps"] / brax["train_sps"], rel=1e-2)
     assert [json.loads(x) for x in out.with_suffix(".jsonl").read_text().splitlines()] == lines
+    assert written == [["brax"], ["brax", "ours"]]
     text = out.read_text()
     assert "| 256 | brax |" in text and "| 256 | ours |" in text and "Not matched" in text
