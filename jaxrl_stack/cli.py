@@ -9,6 +9,7 @@
     jaxrl-stack train ... --devices all      # split the envs and batches over every local device
     jaxrl-stack eval --run-dir runs/x [--episodes 50] [--env.triplet 3] [--json] [--video]
     jaxrl-stack eval --run-dir runs/sweep/seed_2    # one seed of a sweep
+    jaxrl-stack eval --run-dir runs/sweep --json    # every seed of a sweep, one vmapped program, a line each
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -195,7 +196,8 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
 
 
 def _eval(args, rest):
-    """The run's checkpoint on its saved config, with only the given --env.NAME options changed."""
+    """The run's checkpoint on its saved config, with only the given --env.NAME options changed. A sweep's
+    folder evaluates every seed's checkpoint in one vmapped program, each seed as `--run-dir D/seed_N` does."""
     overrides = parse_overrides(rest)
     for key in overrides:
         if not key.startswith("env."):
@@ -208,55 +210,85 @@ def _eval(args, rest):
     run_dir = Path(args.run_dir)
     run = load_run_config(run_dir, {**overrides, "train.eval_episodes": args.episodes})
     changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
-    ckpt = run_dir / "checkpoint"
-    if not ckpt.is_dir():
-        hint = (f"; this is a sweep, whose checkpoints are in seed_N/checkpoint: evaluate one seed with "
-                f"--run-dir {run_dir / 'seed_N'}"
-                if any(run_dir.glob("seed_*/checkpoint"))
-                else "; runs save it at the end unless --train.checkpoint false")
-        raise ConfigError(f"no checkpoint in {run_dir}{hint}")
+    seeds = 0 if sweep_seed_folder(run_dir) else int(read_run_json(run_dir).get("seeds") or 0)
+    if seeds and args.video:
+        raise ConfigError(f"--video records one run; {run_dir} is a sweep: give one seed, --run-dir {run_dir / 'seed_N'}")
+    from jaxrl_stack import loggers
+
+    folders = loggers.seed_folders(run_dir, range(run.seed, run.seed + seeds)) if seeds else [run_dir]
+    for folder in folders:
+        if not (folder / "checkpoint").is_dir():
+            raise ConfigError(f"no checkpoint in {folder}; runs save it at the end unless --train.checkpoint false")
 
     import jax
+    import numpy as np
 
     from jaxrl_stack import agents, checkpoint
     from jaxrl_stack.train import Runner
 
     module = agents.get(run.agent)
     spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
-    try:  # before the program is built: a checkpoint that cannot be used stops here
-        state = checkpoint.restore(ckpt, module.init(jax.random.PRNGKey(0), spec, run.agent_config))
-    except Exception as e:  # orbax's own errors are long; what matters is that this folder's checkpoint is unusable
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ConfigError(f"the checkpoint in {run_dir} cannot be restored for its config.json: damaged, or "
-                          f"written by another run ({first[:200]})") from None
+    template = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
+    states = []
+    for folder in folders:
+        try:  # before the program is built: a checkpoint that cannot be used stops here
+            states.append(checkpoint.restore(folder / "checkpoint", template))
+        except Exception as e:  # orbax's own errors are long; what matters is that this checkpoint is unusable
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ConfigError(f"the checkpoint in {folder} cannot be restored for its config.json: damaged, or "
+                              f"written by another run ({first[:200]})") from None
     # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
-    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)))
-    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(run.seed + 20_000)))
-    result = dict(episodes=args.episodes, return_mean=float(out["eval_return"]),
-                  return_std=float(out["eval_return_std"]))
-    if "eval_success" in out:
-        p = float(out["eval_success"])
-        # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
-        result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
+    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), seeds=seeds)
+    seed_list = [run.seed + i for i in range(seeds)] if seeds else [run.seed]
+    if seeds:  # each seed's key is the one its own folder's evaluation uses
+        state = jax.tree.map(lambda *x: np.stack(x), *states)
+        key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) + 20_000)
+    else:
+        state, key = states[0], jax.random.PRNGKey(run.seed + 20_000)
+    out = jax.device_get(runner.evaluate(state, key))
+    results = [_eval_result(jax.tree.map(lambda x: x[i], out) if seeds else out, args.episodes)
+               for i in range(len(folders))]
     if args.video:
         from jaxrl_stack.train import evaluation_env
         from jaxrl_stack.video import record
 
         # From the task's own starts, as the evaluation: not from a training curriculum's.
-        result["video"] = str(record(evaluation_env(run), runner.agent, state, run_dir, size=args.video_size,
-                                     seed=run.seed))
+        results[0]["video"] = str(record(evaluation_env(run), runner.agent, state, run_dir, size=args.video_size,
+                                         seed=run.seed))
     if args.json:
-        print(json.dumps(dict(result, run_dir=str(run_dir), env=run.env, changed_env_options=changed,
-                              config=run.to_json())))
+        for folder, seed, result in zip(folders, seed_list, results):
+            config = dict(run.to_json(), seed=seed)
+            print(json.dumps(dict(result, run_dir=str(folder), env=run.env, changed_env_options=changed,
+                                  config=config)))
         return 0
     print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
-          + f" ({run_dir}), {args.episodes} episodes:")
-    if "success_rate" in result:
-        print(f"  success  {100 * result['success_rate']:.1f} % ± {100 * result['success_std']:.1f}")
-    print(f"  return   {result['return_mean']:.2f} ± {result['return_std']:.2f}")
+          + f" ({run_dir}), {args.episodes} episodes" + (f" per seed, seeds {seed_list[0]}..{seed_list[-1]}:"
+                                                         if seeds else ":"))
+    for seed, result in zip(seed_list, results):
+        if seeds:
+            print(f"  seed {seed}")
+        if "success_rate" in result:
+            print(f"  success  {100 * result['success_rate']:.1f} % ± {100 * result['success_std']:.1f}")
+        print(f"  return   {result['return_mean']:.2f} ± {result['return_std']:.2f}")
+    if seeds:  # the spread over seeds of each seed's mean
+        print(f"  over the {seeds} seeds (mean ± std of their means)")
+        for name, label, scale in (("success_rate", "success ", 100.0), ("return_mean", "return  ", 1.0)):
+            if name in results[0]:
+                v = np.array([r[name] for r in results]) * scale
+                print(f"  {label} {v.mean():.2f}{' %' if scale > 1 else ''} ± {v.std():.2f}")
     if args.video:
-        print(f"  video    {result['video']}")
+        print(f"  video    {results[0]['video']}")
     return 0
+
+
+def _eval_result(out, episodes: int) -> dict:
+    """One run's evaluation outputs as eval's result: return and, where the env has it, success."""
+    result = dict(episodes=episodes, return_mean=float(out["eval_return"]), return_std=float(out["eval_return_std"]))
+    if "eval_success" in out:
+        p = float(out["eval_success"])
+        # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
+        result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
+    return result
 
 
 def _wrap(text: str, indent: str = "      ") -> str:

@@ -166,9 +166,20 @@ def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
     assert swept["config"]["seed"] == 4 and swept["changed_env_options"] == {"episode_length": 12}
     assert swept["config"] == alone["config"]
     assert swept["return_mean"] == pytest.approx(alone["return_mean"], rel=1e-3, abs=1e-3)
-    # The sweep's own folder, a seed it did not run and a seed folder given to --resume: one line each.
-    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "sweep")])
-    assert "this is a sweep" in line and "seed_N" in line, line
+    # The sweep's own folder: every seed in one vmapped program, a JSON line per seed as its folder gives.
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep"), "--episodes", "3", "--env.episode_length", "12",
+                     "--json"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    assert [x["run_dir"] for x in lines] == [str(tmp_path / "sweep" / f"seed_{s}") for s in (3, 4)]
+    assert lines[1]["config"] == swept["config"] and lines[1]["changed_env_options"] == {"episode_length": 12}
+    assert lines[1]["return_mean"] == pytest.approx(swept["return_mean"], rel=1e-3, abs=1e-3)
+    assert lines[0]["config"]["seed"] == 3 and lines[0]["return_mean"] != lines[1]["return_mean"]
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep"), "--episodes", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "seeds 3..4" in text and "seed 4" in text and "over the 2 seeds" in text
+    # --video of a sweep, a seed it did not run and a seed folder given to --resume: one line each.
+    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "sweep"), "--video"])
+    assert "sweep" in line and "seed_N" in line, line
     line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "sweep" / "seed_9")])
     assert re.search(r"seed_9 is not a seed of the run in .*: its seeds are 3..4", line), line
     line = _err(capsys, ["train", "--resume", str(tmp_path / "sweep" / "seed_3")])
