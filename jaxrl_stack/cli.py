@@ -208,9 +208,8 @@ def _eval(args, rest):
     if args.video_size < 8:
         raise ConfigError(f"--video-size {args.video_size} must be >= 8")
     run_dir = Path(args.run_dir)
-    run = load_run_config(run_dir, {**overrides, "train.eval_episodes": args.episodes})
+    run, seeds = eval_config(run_dir, overrides, args.episodes)
     changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
-    seeds = 0 if sweep_seed_folder(run_dir) else int(read_run_json(run_dir).get("seeds") or 0)
     if seeds and args.video:
         raise ConfigError(f"--video records one run; {run_dir} is a sweep: give one seed, --run-dir {run_dir / 'seed_N'}")
     from jaxrl_stack import loggers
@@ -279,6 +278,24 @@ def _eval(args, rest):
     if args.video:
         print(f"  video    {results[0]['video']}")
     return 0
+
+
+def eval_config(run_dir: Path, overrides: dict, episodes: int):
+    """(the RunConfig that `eval` runs, its sweep's seed count or 0): the saved config with its training-only
+    env options (a curriculum, triplet weights) at their defaults, as training's own evaluations run the task,
+    then `overrides` ({"env.triplet": "3"}) applied, so that another triplet is valid for a run trained with
+    triplet weights."""
+    import envs
+
+    seed_folder = sweep_seed_folder(run_dir)
+    saved = read_run_json(seed_folder[0] if seed_folder else run_dir)
+    try:
+        task = envs.eval_options(saved["env"], saved["env_options"])
+    except ValueError:  # an unknown env or option: load_run_config names it
+        task = saved["env_options"]
+    reset = {f"env.{k}": v for k, v in task.items() if v != saved["env_options"][k]}
+    run = load_run_config(run_dir, {**reset, **overrides, "train.eval_episodes": episodes})
+    return run, 0 if seed_folder else int(saved.get("seeds") or 0)
 
 
 def _eval_result(out, episodes: int) -> dict:

@@ -37,10 +37,11 @@
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
-# (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json), one JSON line per run and
-# triplet in OUT_DIR/evals.jsonl, the input of experiments/stack_table.py --evals. The evaluations run
-# at once; 11 of them (50 episodes each) took 84 s together on an H200, so leave BUDGET_S about
-# 100 s short of the call's limit.
+# (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json; a sweep's folder evaluates its
+# seeds in one program), one JSON line per seed and triplet in OUT_DIR/evals.jsonl, the input of
+# experiments/stack_table.py --evals. The evaluations, one per job and triplet, run at once; 11 of
+# them (50 episodes each) took 84 s together on an H200, and 15 (three seeds' folders each) about 250 s on
+# an H100, so leave BUDGET_S 100-150 s short of the call's limit.
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
 # later call on the same warm machine continues the run; one whose run finished there is not trained
@@ -60,18 +61,13 @@ tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --
             --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
             --train.total_steps 6144000 --train.eval_every 256000)  # the tdmpc_* jobs but their starts
 curriculum=(--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)  # the sac preset's starts
-folders=() tops=()  # the run folders to evaluate (one per seed), and those to bring back (one per job)
+tops=()  # the run folders (one per job, a sweep's holding its seeds'), evaluated and brought back
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:} count=0
   if [[ $seed == *x* ]]; then count=${seed##*x} seed=${seed%%x*}; fi
   tag=${job##*:} command=train seeds=()
   tops+=("$name-s$tag")
-  if [ "$count" -gt 0 ]; then
-    command=sweep seeds=(--seeds "$count")
-    for ((i = seed; i < seed + count; i++)); do folders+=("$name-s$tag/seed_$i"); done
-  else
-    folders+=("$name-s$tag")
-  fi
+  if [ "$count" -gt 0 ]; then command=sweep seeds=(--seeds "$count"); fi
   case $name in
     sac|sac_curriculum3) args=(--env stack --agent sac --preset gpu) ;;
     sac_curriculum) args=(--env stack --agent sac --preset gpu --env.above 0) ;;
@@ -116,15 +112,15 @@ for job in "${jobs[@]}"; do
   echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
 done
 if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once, each taking GPU memory as needed
-  for f in "${folders[@]}"; do
-    e=$out/eval-${f//\//-}  # a sweep's seed folder, JOB-sSxK/seed_N, as one file name
+  for f in "${tops[@]}"; do
+    e=$out/eval-$f
     for k in 1 2 3 4 5; do
       XLA_PYTHON_CLIENT_PREALLOCATE=false python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k \
-        --episodes "$EVAL_EPISODES" --json 2>>"$e.log" | tail -n 1 > "$e-$k.json" &
+        --episodes "$EVAL_EPISODES" --json 2>>"$e.log" | grep '^{' > "$e-$k.json" &
     done
   done
   wait
-  for f in "${folders[@]}"; do e=$out/eval-${f//\//-}; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
+  for f in "${tops[@]}"; do e=$out/eval-$f; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
 fi
 # One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
 du -sh "$runs"/*/* | sort -h | tail -n 8

@@ -1,11 +1,14 @@
 """CLI: bad input stops before any compilation with a one-line error naming the value and the choices."""
 import json
 import re
+from pathlib import Path
 
 import pytest
 
 from jaxrl_stack import cli, loop
 from jaxrl_stack.config import resolve
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _err(capsys, argv):
@@ -184,3 +187,20 @@ def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
     assert re.search(r"seed_9 is not a seed of the run in .*: its seeds are 3..4", line), line
     line = _err(capsys, ["train", "--resume", str(tmp_path / "sweep" / "seed_3")])
     assert "one seed of the sweep" in line and "--resume" in line, line
+
+
+def test_eval_of_another_triplet_runs_the_task_without_the_training_only_options(tmp_path):
+    # A sweep trained on the mixture with triplet weights and a curriculum (a measured config, weights added):
+    # those options only shape training, so eval on triplet 3 runs the task itself, with the sweep's seeds.
+    from jaxrl_stack.config import ConfigError, load_run_config
+
+    saved = json.loads((ROOT / "experiments/results/stack_learning/sac_all_wide_sweep3_config.json").read_text())
+    saved["env_options"]["triplet_weights"] = [1, 0.5, 1, 1.5, 2]
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="env.triplet=0 .a drawn triplet. or equal weights"):
+        load_run_config(tmp_path, {"env.triplet": "3"})  # the saved options with only the triplet changed
+    run, seeds = cli.eval_config(tmp_path, {"env.triplet": "3"}, episodes=7)
+    assert seeds == 3 and run.seed == 0 and run.train.eval_episodes == 7
+    assert run.env_options == dict(saved["env_options"], triplet=3, pregrasp=0.0, held=0.0, above=0.0,
+                                   triplet_weights=(1.0,) * 5)
+    assert run.agent_config.hidden == (512, 512, 512)  # the agent as trained
