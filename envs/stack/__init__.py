@@ -107,8 +107,8 @@ from __future__ import annotations
 from envs import core
 
 TRIPLET_CHOICES = (0, 1, 2, 3, 4, 5)
-# Options that only shape training (a curriculum over initial states); evaluation runs them at their
-# defaults, which are the true task. See envs.eval_options.
+# Options that only shape training (curricula over initial states and over triplets); evaluation runs
+# them at their defaults, which are the true task. See envs.eval_options.
 TRAINING_ONLY = ("pregrasp", "held", "above", "triplet_weights")
 UNIFORM = (1.0, 1.0, 1.0, 1.0, 1.0)
 

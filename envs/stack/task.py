@@ -75,8 +75,9 @@ class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-                 above: float = 0.0, triplet_weights=None, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
-                 cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler"):
+                 above: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
+                 cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler",
+                 triplet_weights=None):
         """Physics arguments are for experiments; `envs.stack.make` uses the defaults.
 
         triplet 0 draws one of the five triplets per episode (envs.stack.mixture),
