@@ -126,6 +126,33 @@ def test_obs_norm_tracks_the_weighted_batch_statistics():
     assert not np.allclose(a1, a2)
 
 
+def test_ignored_features_change_neither_updates_nor_actions():
+    # Feature 2 is ignored: agents updated on batches that differ only there, and acting on such obs, are the
+    # same agent; seeing every feature, they differ. With obs_norm its statistics are still kept.
+    import pytest
+
+    batch = _batch(jax.random.PRNGKey(1))
+    noisy = dict(batch, obs=batch["obs"].at[..., 2].set(jax.random.normal(jax.random.PRNGKey(7), (2, 64)) * 50.0))
+    for ignore, same in (((2,), True), ((), False)):
+        cfg = sac.Config(hidden=(16,), obs_norm=True, ignore_obs=ignore)
+        start = sac.init(jax.random.PRNGKey(0), SPEC, cfg)
+        update = jax.jit(sac.update)
+        a, b = start, start
+        for i in range(3):
+            a, _ = update(a, batch, jax.random.PRNGKey(i))
+            b, _ = update(b, noisy, jax.random.PRNGKey(i))
+        acts = [sac.act(s, (), o[0], jnp.zeros(64), jax.random.PRNGKey(0), False)[0]
+                for s, o in ((a, batch["obs"]), (b, noisy["obs"]))]
+        leaves = jax.tree.leaves((a.actor, a.critic)), jax.tree.leaves((b.actor, b.critic))
+        assert all(np.allclose(x, y, atol=1e-6) for x, y in zip(*leaves)) == same, ignore
+        assert np.allclose(acts[0], acts[1], atol=1e-6) == same, ignore
+        assert not np.allclose(a.obs_stats["var"][2], b.obs_stats["var"][2])
+    with pytest.raises(ValueError, match=r"agent.ignore_obs=\(1, 1\) is not valid"):
+        sac.Config(ignore_obs=(1, 1))
+    with pytest.raises(ValueError, match="indices below its 3 observation features"):
+        sac.init(jax.random.PRNGKey(0), SPEC, sac.Config(ignore_obs=(3,)))
+
+
 def test_stacked_critics_are_the_two_critics_with_their_parameters_stacked():
     # critic_stacked computes both Q MLPs as one vmapped MLP: with the two MLPs' parameters stacked
     # on a leading axis it gives the same (q1, q2), and its update moves both critics.

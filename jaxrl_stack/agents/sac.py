@@ -58,10 +58,20 @@ class Config:
     obs_norm: bool = False
     """Standardise observations by the running mean and variance of every batch `update` has seen
     (Brax's and FastSAC's SAC normalise by default); features of near-zero spread are left unscaled."""
+    ignore_obs: tuple = ()
+    """Indices of observation features that actor and critics never see (0 in their input, after the
+    standardisation); () sees all. For a policy that should not depend on features that are constant in
+    training, such as the stack's object sizes (51-59) when it trains on one triplet and is evaluated on
+    others."""
 
     def __post_init__(self):
         if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) or self.n_step < 1:
             raise ValueError(f"agent.n_step={self.n_step!r} is not valid; valid choices: an integer >= 1")
+        ignored = tuple(self.ignore_obs)
+        if (any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in ignored)
+                or len(set(ignored)) != len(ignored)):
+            raise ValueError(f"agent.ignore_obs={self.ignore_obs!r} is not valid; valid choices: distinct feature "
+                             "indices >= 0, for example 51,52,53")
 
 
 @struct.dataclass
@@ -125,6 +135,14 @@ def normalize(stats, obs):
     return jnp.clip((obs - stats["mean"]) / jnp.sqrt(stats["var"] + NORM_EPS), -10.0, 10.0)
 
 
+def features(config: Config, stats, obs):
+    """What actor and critics see: obs standardised (with obs_norm), the config's ignore_obs features 0."""
+    x = normalize(stats, obs)
+    if config.ignore_obs:
+        x = x.at[..., jnp.asarray(config.ignore_obs)].set(0.0)
+    return x
+
+
 def update_stats(stats, obs, weight):
     """Merges the weighted batch obs [B, D] into the running mean and variance (Chan et al.'s parallel rule)."""
     if stats is None:
@@ -144,6 +162,9 @@ def init(key, spec, config: Config) -> AgentState:
     if spec.has_pixels:
         raise ValueError("sac works on state observations; use a state env (e.g. 'stack', not 'stack_pixels')")
     obs_dim = spec.obs["state"].shape[-1] if isinstance(spec.obs, dict) else spec.obs.shape[-1]
+    if config.ignore_obs and max(config.ignore_obs) >= obs_dim:
+        raise ValueError(f"agent.ignore_obs={config.ignore_obs!r} is not valid for this env; valid choices: "
+                         f"indices below its {obs_dim} observation features")
     actor, critic = networks(config, spec.action_size)
     k_actor, k_critic = jax.random.split(key)
     obs = jnp.zeros((1, obs_dim))
@@ -164,7 +185,7 @@ def batch_size(config: Config) -> int:
 
 def act(state: AgentState, carry, obs, first, key, explore: bool):
     actor = actor_network(state.config, state.spec.action_size)
-    obs = normalize(state.obs_stats, state_obs(obs))
+    obs = features(state.config, state.obs_stats, state_obs(obs))
     if explore:
         action, _ = ac.sample_action(actor, state.actor, obs, key)
     else:
@@ -225,7 +246,7 @@ def update_on(state: AgentState, tr, key, actor, critic):
     cfg = state.config
     tx = optimizer(cfg)
     stats = update_stats(state.obs_stats, tr["obs"], tr["weight"])
-    tr = dict(tr, obs=normalize(stats, tr["obs"]), next_obs=normalize(stats, tr["next_obs"]))
+    tr = dict(tr, obs=features(cfg, stats, tr["obs"]), next_obs=features(cfg, stats, tr["next_obs"]))
     state = state.replace(obs_stats=stats)
     k_critic, k_actor = jax.random.split(key)
     state, metrics = ac.critic_step(state, actor, critic, tx, tr, k_critic, cfg.tau)

@@ -89,6 +89,9 @@ def init(key, spec, config: Config) -> AgentState:
     if not (spec.has_pixels and "state" in spec.obs):
         raise ValueError("sac_asym needs obs['pixels'] for its actor and obs['state'] for its critics; "
                          "use a pixel env with its state (e.g. stack_pixels with env.include_state=true)")
+    if config.ignore_obs:  # its actor sees only pixels; hiding state features from the critics alone is not offered
+        raise ValueError(f"agent.ignore_obs={config.ignore_obs!r} is not valid for sac_asym; valid choices: () "
+                         "(its actor sees only the pixels)")
     state_dim = spec.obs["state"].shape[-1]
     actor, critic = actor_network(config, spec.action_size), sac.critic_network(config)
     k_actor, k_critic = jax.random.split(key)
