@@ -47,7 +47,8 @@
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
 # later call on the same warm machine continues the run; one whose run finished there is not trained
-# again. The run folders come back in OUT_DIR/runs.tar.gz without state.npz; the logs in
+# again. The run folders come back in OUT_DIR/runs.tar.gz without state.npz (and without checkpoints
+# unless CHECKPOINTS=1 is set); the logs in
 # OUT_DIR/logs.tar.gz.
 set -u
 out=$1 budget=$2; shift 2
@@ -125,9 +126,11 @@ if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once,
   wait
   for f in "${tops[@]}"; do e=$out/eval-$f; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
 fi
-# One archive of every run folder (checkpoint included, replay excluded) and the logs: few files come back.
+# One archive of every run folder (replay excluded; checkpoints only with CHECKPOINTS=1, as a wide sweep's
+# are 53 MB a seed) and the logs: few files come back.
 du -sh "$runs"/*/* | sort -h | tail -n 8
-tar -C "$runs" --exclude state.npz -czf "$out/runs.tar.gz" "${tops[@]}"
+skip=(--exclude state.npz); [ -z "${CHECKPOINTS:-}" ] && skip+=(--exclude checkpoint)
+tar -C "$runs" "${skip[@]}" -czf "$out/runs.tar.gz" "${tops[@]}"
 split -b 15M "$out/runs.tar.gz" "$out/runs.tar.gz.part-" && rm "$out/runs.tar.gz"  # files come back up to 16 MiB each
 tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)
 # A call brings back at most 8 files of 64 MiB together: the first pieces of a larger archive come
