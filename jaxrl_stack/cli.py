@@ -214,7 +214,8 @@ def _eval(args, rest):
         raise ConfigError(f"--video records one run; {run_dir} is a sweep: give one seed, --run-dir {run_dir / 'seed_N'}")
     from jaxrl_stack import loggers
 
-    folders = loggers.seed_folders(run_dir, range(run.seed, run.seed + seeds)) if seeds else [run_dir]
+    seed_list = list(range(run.seed, run.seed + seeds)) or [run.seed]
+    folders = loggers.seed_folders(run_dir, seed_list if seeds else None)  # [run_dir] for one run
     for folder in folders:
         if not (folder / "checkpoint").is_dir():
             raise ConfigError(f"no checkpoint in {folder}; runs save it at the end unless --train.checkpoint false")
@@ -238,7 +239,6 @@ def _eval(args, rest):
                               f"written by another run ({first[:200]})") from None
     # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
     runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), seeds=seeds)
-    seed_list = [run.seed + i for i in range(seeds)] if seeds else [run.seed]
     if seeds:  # each seed's key is the one its own folder's evaluation uses
         state = jax.tree.map(lambda *x: np.stack(x), *states)
         key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) + 20_000)

@@ -52,12 +52,10 @@ def _quat_to_mat(q):
 
 def triplet_logits(weights, count: int):
     """Log-weights of the `count` triplets an episode draws from, or None for a uniform draw (also when
-    every weight is equal, so that equal weights draw as no weights do)."""
+    every weight is equal, so that equal weights draw as no weights do). `envs.stack.make` checks the weights."""
     if weights is None:
         return None
-    w = np.asarray(weights, np.float64)
-    if w.shape != (count,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-        raise ValueError(f"triplet_weights={weights!r}: expected {count} non-negative weights, not all 0")
+    w = np.asarray(weights, np.float64).reshape(count)
     if np.all(w == w[0]):
         return None
     with np.errstate(divide="ignore"):
