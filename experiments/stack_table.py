@@ -8,11 +8,11 @@ with only the triplet changed), or its results are read from `--evals FILE [FILE
 that command's output, one per folder and triplet (each carries its `run_dir` and
 `changed_env_options`), for folders evaluated on another machine, perhaps in several calls. A cell is
 the mean ± std over the group's seeds (run folders) of each seed's success rate and mean return over
-`--episodes` episodes. Runs trained with demonstration envs (`--demos` on triplet 1, `--demos-on-all` on
-every triplet), pixel policies (`--pixels`) and variants (`--column LABEL RUN_DIR ...`) are their own,
-labelled columns; the anchors
-are RGB-Stacking's released state teachers' success and the SLAC report's returns of agents trained on
-triplet 1 (means of 5 seeds). A sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
+`--episodes` episodes. The first table holds the plain runs (`--trained-on-1`, `--trained-on-all`) beside
+every anchor: RGB-Stacking's released state teachers' success and the SLAC report's returns of agents
+trained on triplet 1 (means of 5 seeds). A second table holds, as their own labelled columns, the variants
+(`--column LABEL RUN_DIR ...`), the runs trained with demonstration envs (`--demos` on triplet 1,
+`--demos-on-all` on every triplet) and the pixel policies (`--pixels`), beside the teacher and SLAC. A sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
 """
 from __future__ import annotations
 
@@ -110,14 +110,17 @@ def cell(values, scale=1.0, digits=1) -> str:
     return text + (f" ({len(v)} seed{'s' if len(v) > 1 else ''})" if len(v) < 3 else "")
 
 
-def table(groups: dict, episodes: int, with_oracle: bool, compile_cache=None, evaluate_fn=None) -> str:
+def table(groups: dict, episodes: int, with_oracle: bool, compile_cache=None, evaluate_fn=None,
+          anchors=tuple(SLAC_REPORT)) -> str:
+    """One markdown table: a success and a return column per group, then the teacher's success and the
+    SLAC report's returns named in `anchors`, then (with_oracle) the scripted oracle's."""
     evaluate_fn = evaluate_fn or evaluate
     results = {name: {k: [evaluate_fn(d, k, episodes, compile_cache) for d in dirs] for k in TRIPLETS}
                for name, dirs in groups.items() if dirs}
     head = ["triplet"]
     for name in results:
         head += [f"{name}: success %", f"{name}: return"]
-    head += ["teacher success %"] + [f"{k} return" for k in SLAC_REPORT]
+    head += ["teacher success %"] + [f"{k} return" for k in anchors]
     if with_oracle:
         head += ["oracle success %", "oracle return"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -126,7 +129,7 @@ def table(groups: dict, episodes: int, with_oracle: bool, compile_cache=None, ev
         for name, per_triplet in results.items():
             rs = per_triplet[k]
             row += [cell([r["success_rate"] for r in rs], 100.0), cell([r["return_mean"] for r in rs])]
-        row += [f"{TEACHER_SUCCESS[i]}"] + [f"{v[i]}" for v in SLAC_REPORT.values()]
+        row += [f"{TEACHER_SUCCESS[i]}"] + [f"{SLAC_REPORT[a][i]}" for a in anchors]
         if with_oracle:
             o = oracle(k, episodes)
             row += [f"{100 * o['success_rate']:.0f}", f"{o['return_mean']:.1f}"]
@@ -187,16 +190,29 @@ def main(argv=None):
             raise SystemExit(f"error: --evals {path} is not a file")
     evals = read_evals(*args.evals) if args.evals else None
     groups = {name: [s for d in dirs for s in seed_folders(d, evals)] for name, dirs in groups.items()}
-    body = table(groups, args.episodes, args.oracle, args.compile_cache, from_evals(evals) if evals else None)
+    look_up = from_evals(evals) if evals else None
+    # Two tables, so that each fits a screen: the plain agents against every anchor, then the variants and
+    # the runs that had help in training (demonstrations, oracle labels), beside the two anchors they are
+    # read against.
+    plain = {name: groups[name] for name in fixed if groups[name]}
+    others = {name: dirs for name, dirs in groups.items() if name not in fixed and dirs}
+    tables = []
+    if plain:
+        tables.append(table(plain, args.episodes, args.oracle, args.compile_cache, look_up))
+    if others:  # the oracle's columns go in the first table only
+        tables.append(("Variants and runs with help in training:\n\n" if plain else "")
+                      + table(others, args.episodes, args.oracle and not plain, args.compile_cache, look_up,
+                              anchors=("SLAC (vision)",)))
+    body = "\n\n".join(tables)
     runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
-    no_plain = ("" if args.trained_on_1 or args.trained_on_all else
-                " Every run here trained with demonstration envs: no run without them is in the table.")
+    no_plain = ("" if plain or variants else
+                " Every run here had help in training: no run without it is in the tables.")
     text = (f"# Stacking: trained agents on triplets 1-5\n\n"
             f"Written by `python experiments/stack_table.py` ({args.episodes} episodes per seed and triplet"
             f"{', ' + args.machine if args.machine else ''}). Cells are mean ± std over seeds of each seed's success rate "
             f"and mean return. The teacher column is RGB-Stacking's released state teachers; the SLAC report's columns "
-            f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs are a separate column "
-            f"and are not the ones compared with the anchors.{no_plain}\n\n"
+            f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs or oracle labels are in the "
+            f"second table and are not the ones compared with the anchors.{no_plain}\n\n"
             + (f"{args.note.strip()}\n\n" if args.note.strip() else "") + f"{body}\n\nRun folders: "
             + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items())
             + (f"; their evaluations: {', '.join(f'`{e}`' for e in args.evals)}" if args.evals else "") + "\n")

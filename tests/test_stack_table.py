@@ -67,8 +67,10 @@ def test_page_from_evals_carries_the_note(tmp_path):
     # A pixel policy is its own column, under the label that says what saw the state.
     stack_table.main(["--trained-on-1", "c", "--pixels", "c", "--pixels-label", "cameras (oracle labels)",
                       "--evals", str(f), "--episodes", "5", "--out", str(out)])
-    header = out.read_text().split("| triplet |")[1].splitlines()[0]
-    assert "| trained on 1: return | cameras (oracle labels): success % | cameras (oracle labels): return |" in header
+    plain, helped = [part.splitlines()[0] for part in out.read_text().split("| triplet |")[1:]]
+    assert "cameras" not in plain
+    assert helped == (" cameras (oracle labels): success % | cameras (oracle labels): return | teacher success % |"
+                      " SLAC (vision) return |")
 
 
 def test_evals_from_several_files_later_lines_win(tmp_path):
@@ -116,7 +118,8 @@ def test_a_sweep_folder_stands_for_its_seeds(tmp_path):
 
 
 def test_a_variant_is_its_own_labelled_column(tmp_path, capsys):
-    # --column LABEL DIRS... adds a column after the fixed ones; a clash with another column's name is an error.
+    # --column LABEL DIRS... adds a column to the second table, beside the teacher and SLAC; a clash with
+    # another column's name is an error.
     import json
 
     import pytest
@@ -129,9 +132,11 @@ def test_a_variant_is_its_own_labelled_column(tmp_path, capsys):
     stack_table.main(["--trained-on-all", "c", "--column", "trained on all, wide", "w", "--evals", str(f),
                       "--episodes", "5", "--out", str(out)])
     text = out.read_text()
-    header = text.split("| triplet |")[1].splitlines()[0]
-    assert "| trained on all: return | trained on all, wide: success % | trained on all, wide: return |" in header
-    assert "| 4 | 20.0 (1 seed) | 20.0 (1 seed) | 60.0 (1 seed) | 60.0 (1 seed) | 79.9 |" in text
+    plain, variants = text.split("Variants and runs with help in training:")
+    assert "| 4 | 20.0 (1 seed) | 20.0 (1 seed) | 79.9 | 98.9 | 87.5 | 53.0 |" in plain and "wide" not in plain
+    assert ("| triplet | trained on all, wide: success % | trained on all, wide: return | teacher success % |"
+            " SLAC (vision) return |") in variants
+    assert "| 4 | 60.0 (1 seed) | 60.0 (1 seed) | 79.9 | 98.9 |" in variants
     assert "trained on all, wide: w" in text
     with pytest.raises(SystemExit, match="'trained on all' is another column's name"):
         stack_table.main(["--column", "trained on all", "w", "--evals", str(f), "--episodes", "5", "--out", str(out)])
