@@ -42,8 +42,9 @@
 # (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json; a sweep's folder evaluates its
 # seeds in one program), one JSON line per seed and triplet in OUT_DIR/evals.jsonl, the input of
 # experiments/stack_table.py --evals. The evaluations, one per job and triplet, run at once; 11 of
-# them (50 episodes each) took 84 s together on an H200, and 15 (three seeds' folders each) about 250 s on
-# an H100, so leave BUDGET_S 100-150 s short of the call's limit.
+# them (50 episodes each) took 84 s together on an H200, 15 (three seeds' folders each) about 250 s on
+# an H100, 5 of a wide sweep about 200 s and 10 single-seed ones more than 190 s on an H200, so leave
+# BUDGET_S 250 s short of the call's limit, or evaluate in a call of its own.
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
 # later call on the same warm machine continues the run; one whose run finished there is not trained
