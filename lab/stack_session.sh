@@ -25,6 +25,9 @@
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
 #   sac_no_sizes:S   the sac job (triplet 1) blind to the objects' sizes, features 51-59, which are constant on
 #                    triplet 1 and new on the others (--agent.ignore_obs 51,...,59)
+#   sac_const:S      the sac job (triplet 1) holding the features that barely vary in its training at their
+#                    mean (--agent.constant_obs_std 0.003: on triplet 1 the base's and the distractor's
+#                    heights, the base's velocity and the sizes)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
 #   tdmpc_prior:S    the tdmpc job at 1024 envs (52 with the oracle), 16 updates of 2048 per vectorised step,
 #                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans,
@@ -87,6 +90,7 @@ for job in "${jobs[@]}"; do
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_no_sizes) args=(--env stack --agent sac --preset gpu --agent.ignore_obs 51,52,53,54,55,56,57,58,59) ;;
+    sac_const) args=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0.003) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;
@@ -95,7 +99,7 @@ for job in "${jobs[@]}"; do
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
-    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_all_wide, sac_all_wide_w45, sac_all_utd16, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, sac_no_sizes, tdmpc, tdmpc_prior, tdmpc_curriculum, tdmpc_curriculum_norm, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_all_wide, sac_all_wide_w45, sac_all_utd16, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, sac_no_sizes, sac_const, tdmpc, tdmpc_prior, tdmpc_curriculum, tdmpc_curriculum_norm, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again

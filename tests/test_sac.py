@@ -153,6 +153,33 @@ def test_ignored_features_change_neither_updates_nor_actions():
         sac.init(jax.random.PRNGKey(0), SPEC, sac.Config(ignore_obs=(3,)))
 
 
+def test_features_constant_in_training_are_held_at_their_mean():
+    # Feature 2 is 0.5 in every training row. With constant_obs_std the trained agent acts the same whatever
+    # feature 2 is later (it reads its training mean), but still follows feature 1, which varied; without the
+    # option feature 2 moves its actions. On the training data itself the option changes nothing.
+    import pytest
+
+    batch = _batch(jax.random.PRNGKey(1))
+    batch = dict(batch, obs=batch["obs"].at[..., 2].set(0.5))
+    obs = batch["obs"][0]
+    moved2, moved1 = obs.at[:, 2].set(5.0), obs.at[:, 1].add(2.0)
+    agents = {}
+    for std in (0.01, 0.0):
+        state = sac.init(jax.random.PRNGKey(0), SPEC, sac.Config(hidden=(16,), obs_norm=True, constant_obs_std=std))
+        for i in range(3):
+            state, _ = jax.jit(sac.update)(state, batch, jax.random.PRNGKey(i))
+        agents[std] = state
+        act = [sac.act(state, (), o, jnp.zeros(64), jax.random.PRNGKey(0), False)[0] for o in (obs, moved2, moved1)]
+        assert np.allclose(act[0], act[1], atol=1e-6) == (std > 0), std
+        assert not np.allclose(act[0], act[2], atol=1e-3), std
+    leaves = [jax.tree.leaves((a.actor, a.critic)) for a in agents.values()]
+    assert all(np.allclose(x, y, atol=1e-6) for x, y in zip(*leaves))
+    with pytest.raises(ValueError, match=r"agent.constant_obs_std=-1.0 is not valid"):
+        sac.Config(obs_norm=True, constant_obs_std=-1.0)
+    with pytest.raises(ValueError, match="needs agent.obs_norm=true"):
+        sac.Config(constant_obs_std=0.01)
+
+
 def test_stacked_critics_are_the_two_critics_with_their_parameters_stacked():
     # critic_stacked computes both Q MLPs as one vmapped MLP: with the two MLPs' parameters stacked
     # on a leading axis it gives the same (q1, q2), and its update moves both critics.

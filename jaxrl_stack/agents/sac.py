@@ -63,6 +63,13 @@ class Config:
     standardisation); () sees all. For a policy that should not depend on features that are constant in
     training, such as the stack's object sizes (51-59) when it trains on one triplet and is evaluated on
     others."""
+    constant_obs_std: float = 0.0
+    """Features whose running standard deviation (in the observation's own units) is below this read as 0,
+    their training mean, in actor and critics; 0: off. Needs obs_norm. A feature that did not vary in
+    training has weights nothing trained, so at evaluation a change in it (another triplet's object
+    heights, a base that is pushed for once) moves the policy in no learned direction: held at its mean,
+    the policy sees what it trained on. Unlike ignore_obs it needs no indices and follows the training
+    data: on the stack's mixture the heights and sizes vary and are kept."""
 
     def __post_init__(self):
         if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) or self.n_step < 1:
@@ -72,6 +79,12 @@ class Config:
                 or len(set(ignored)) != len(ignored)):
             raise ValueError(f"agent.ignore_obs={self.ignore_obs!r} is not valid; valid choices: distinct feature "
                              "indices >= 0, for example 51,52,53")
+        std = self.constant_obs_std
+        if isinstance(std, bool) or not isinstance(std, (int, float)) or not std >= 0:
+            raise ValueError(f"agent.constant_obs_std={std!r} is not valid; valid choices: a number >= 0 (0: off)")
+        if std > 0 and not self.obs_norm:
+            raise ValueError(f"agent.constant_obs_std={std!r} needs agent.obs_norm=true (its running statistics); "
+                             "valid choices: 0 with obs_norm off")
 
 
 @struct.dataclass
@@ -136,8 +149,11 @@ def normalize(stats, obs):
 
 
 def features(config: Config, stats, obs):
-    """What actor and critics see: obs standardised (with obs_norm), the config's ignore_obs features 0."""
+    """What actor and critics see: obs standardised (with obs_norm), the config's ignore_obs features and
+    those of standard deviation below constant_obs_std 0."""
     x = normalize(stats, obs)
+    if config.constant_obs_std > 0:  # Config makes sure the statistics exist
+        x = jnp.where(stats["var"] < config.constant_obs_std ** 2, 0.0, x)
     if config.ignore_obs:
         x = x.at[..., jnp.asarray(config.ignore_obs)].set(0.0)
     return x

@@ -92,6 +92,9 @@ def init(key, spec, config: Config) -> AgentState:
     if config.ignore_obs:  # its actor sees only pixels; hiding state features from the critics alone is not offered
         raise ValueError(f"agent.ignore_obs={config.ignore_obs!r} is not valid for sac_asym; valid choices: () "
                          "(its actor sees only the pixels)")
+    if config.constant_obs_std:
+        raise ValueError(f"agent.constant_obs_std={config.constant_obs_std!r} is not valid for sac_asym; valid "
+                         "choices: 0 (its actor sees only the pixels)")
     state_dim = spec.obs["state"].shape[-1]
     actor, critic = actor_network(config, spec.action_size), sac.critic_network(config)
     k_actor, k_critic = jax.random.split(key)
