@@ -26,8 +26,8 @@
 #   sac_no_sizes:S   the sac job (triplet 1) blind to the objects' sizes, features 51-59, which are constant on
 #                    triplet 1 and new on the others (--agent.ignore_obs 51,...,59)
 #   sac_const:S      the sac job (triplet 1) holding the features that barely vary in its training at their
-#                    mean (--agent.constant_obs_std 0.003: on triplet 1 the base's and the distractor's
-#                    heights, the base's velocity and the sizes)
+#                    mean (--agent.constant_obs_std 0.01, the standardisation's floor: on triplet 1 the base's
+#                    and the distractor's heights, their velocities and the sizes)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
 #   tdmpc_prior:S    the tdmpc job at 1024 envs (52 with the oracle), 16 updates of 2048 per vectorised step,
 #                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans,
@@ -90,7 +90,7 @@ for job in "${jobs[@]}"; do
     sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
     sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
     sac_no_sizes) args=(--env stack --agent sac --preset gpu --agent.ignore_obs 51,52,53,54,55,56,57,58,59) ;;
-    sac_const) args=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0.003) ;;
+    sac_const) args=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0.01) ;;
     sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;

@@ -1,0 +1,85 @@
+"""A trained SAC run on one triplet, acting as trained and with features that never varied held at their mean.
+
+    python experiments/constant_features.py --run-dir runs/stack/sac_no_sizes-s0x3/seed_0 --triplet 4 \
+        --stds 0 0.003 0.01 --episodes 16
+
+A diagnostic for runs trained before `--agent.constant_obs_std` existed: it restores the checkpoint, sets
+that option on the restored agent for each value of `--stds` (0: the agent as trained), and plays
+`--episodes` deterministic episodes of the task's own starts on `--triplet`. Each line names the features
+the value holds (those whose running standard deviation in training is below it), the mean return and the
+success rate. A run trained with the option set acts with it already; the option's real measure is a run
+trained with it.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+
+def evaluate(run_dir: Path, triplet: int, stds, episodes: int, seed: int = 20_000):
+    """One JSON-ready dict per value of stds, for the run's checkpoint on `triplet`."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import envs
+    from jaxrl_stack import agents, checkpoint, cli
+    from jaxrl_stack.config import env_spec
+
+    run, _ = cli.eval_config(run_dir, {"env.triplet": str(triplet)}, episodes)
+    module = agents.get(run.agent)
+    template = module.init(jax.random.PRNGKey(0), env_spec(run.env, **run.env_options), run.agent_config)
+    trained = checkpoint.restore(run_dir / "checkpoint", template)
+    env = envs.make(run.env, **run.env_options)
+    start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed + run.seed), episodes))
+    var = np.asarray(trained.obs_stats["var"])
+    steps = run.env_options["episode_steps"]  # one whole episode: the success is that of its last step
+    out = []
+    for std in stds:
+        agent = trained.replace(config=dataclasses.replace(trained.config, constant_obs_std=float(std)))
+
+        @jax.jit
+        def play(state):
+            def step(state, key):
+                action, _ = module.act(agent, None, state.obs, jnp.zeros(state.obs.shape[:1], bool), key, False)
+                state = jax.vmap(env.step)(state, action)
+                return state, (state.reward, state.metrics["success"])
+            return jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), steps))[1]
+
+        reward, success = map(np.asarray, play(start))
+        out.append(dict(run_dir=str(run_dir), triplet=triplet, constant_obs_std=float(std), episodes=episodes,
+                        held=np.flatnonzero(var < std ** 2).tolist(), return_mean=float(reward.sum(0).mean()),
+                        success_rate=float(success[-1].mean())))
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run-dir", required=True, nargs="+", help="run folders of SAC with obs_norm (a sweep's seed_N)")
+    p.add_argument("--triplet", type=int, required=True, help="the triplet to play, 1-5")
+    p.add_argument("--stds", type=float, nargs="+", default=[0.0, 0.01], help="values of agent.constant_obs_std")
+    p.add_argument("--episodes", type=int, default=16)
+    args = p.parse_args(argv)
+    if args.triplet not in (1, 2, 3, 4, 5):
+        raise SystemExit(f"error: --triplet {args.triplet} is not valid; valid choices: 1, 2, 3, 4, 5")
+    if args.episodes < 1:
+        raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
+    if any(s < 0 for s in args.stds):
+        raise SystemExit(f"error: --stds {args.stds} is not valid; valid choices: numbers >= 0")
+    for d in args.run_dir:
+        cfg = Path(d) / "config.json" if (Path(d) / "config.json").is_file() else Path(d).parent / "config.json"
+        if not (Path(d) / "checkpoint").is_dir() or not cfg.is_file():
+            raise SystemExit(f"error: {d} has no checkpoint and config.json; give a run folder, or a sweep's seed_N")
+        saved = json.loads(cfg.read_text())
+        if saved.get("agent") != "sac" or not saved.get("agent_config", {}).get("obs_norm"):
+            raise SystemExit(f"error: {d} is not a SAC run with agent.obs_norm true; valid choices: such runs")
+    for d in args.run_dir:
+        for line in evaluate(Path(d), args.triplet, args.stds, args.episodes):
+            print(json.dumps(line), flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
