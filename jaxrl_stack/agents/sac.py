@@ -68,8 +68,10 @@ class Config:
     their training mean, in actor and critics; 0: off. Needs obs_norm. A feature that did not vary in
     training has weights nothing trained, so at evaluation a change in it (another triplet's object
     heights, a base that is pushed for once) moves the policy in no learned direction: held at its mean,
-    the policy sees what it trained on. Unlike ignore_obs it needs no indices and follows the training
-    data: on the stack's mixture the heights and sizes vary and are kept."""
+    the policy sees what it trained on. Unlike ignore_obs it needs no indices. S is in raw units, so it
+    should stay below the spread of every feature that matters: trained on one stack triplet, 0.01 (the
+    standardisation's floor) holds the base's and the distractor's heights and velocities and the sizes;
+    on the mixture, where heights and sizes spread by millimetres, it would hold those as well."""
 
     def __post_init__(self):
         if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) or self.n_step < 1:
