@@ -19,23 +19,23 @@ import sys
 from pathlib import Path
 
 
-def evaluate(run_dir: Path, triplet: int, stds, episodes: int, seed: int = 20_000):
-    """One JSON-ready dict per value of stds, for the run's checkpoint on `triplet`."""
+def evaluate(run_dir: Path, run, stds, episodes: int, key_offset: int = 20_000):
+    """One JSON-ready dict per value of stds, for the run's checkpoint on the triplet of `run`, the RunConfig
+    that `jaxrl-stack eval` would play (`cli.eval_config`)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     import envs
-    from jaxrl_stack import agents, checkpoint, cli
+    from jaxrl_stack import agents, checkpoint
+    from jaxrl_stack.agents import sac
     from jaxrl_stack.config import env_spec
 
-    run, _ = cli.eval_config(run_dir, {"env.triplet": str(triplet)}, episodes)
     module = agents.get(run.agent)
     template = module.init(jax.random.PRNGKey(0), env_spec(run.env, **run.env_options), run.agent_config)
     trained = checkpoint.restore(run_dir / "checkpoint", template)
     env = envs.make(run.env, **run.env_options)
-    start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed + run.seed), episodes))
-    var = np.asarray(trained.obs_stats["var"])
+    start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(key_offset + run.seed), episodes))
     steps = run.env_options["episode_steps"]  # one whole episode: the success is that of its last step
     out = []
     for std in stds:
@@ -50,8 +50,9 @@ def evaluate(run_dir: Path, triplet: int, stds, episodes: int, seed: int = 20_00
             return jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), steps))[1]
 
         reward, success = map(np.asarray, play(start))
-        out.append(dict(run_dir=str(run_dir), triplet=triplet, constant_obs_std=float(std), episodes=episodes,
-                        held=np.flatnonzero(var < std ** 2).tolist(), return_mean=float(reward.sum(0).mean()),
+        held = np.flatnonzero(np.asarray(sac.held(trained.obs_stats, float(std)))).tolist()
+        out.append(dict(run_dir=str(run_dir), triplet=run.env_options["triplet"], constant_obs_std=float(std),
+                        episodes=episodes, held=held, return_mean=float(reward.sum(0).mean()),
                         success_rate=float(success[-1].mean())))
     return out
 
@@ -69,15 +70,22 @@ def main(argv=None):
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
     if any(s < 0 for s in args.stds):
         raise SystemExit(f"error: --stds {args.stds} is not valid; valid choices: numbers >= 0")
-    for d in args.run_dir:
-        cfg = Path(d) / "config.json" if (Path(d) / "config.json").is_file() else Path(d).parent / "config.json"
-        if not (Path(d) / "checkpoint").is_dir() or not cfg.is_file():
-            raise SystemExit(f"error: {d} has no checkpoint and config.json; give a run folder, or a sweep's seed_N")
-        saved = json.loads(cfg.read_text())
-        if saved.get("agent") != "sac" or not saved.get("agent_config", {}).get("obs_norm"):
+    from jaxrl_stack import cli
+    from jaxrl_stack.config import ConfigError
+
+    runs = []
+    for d in map(Path, args.run_dir):  # every folder checked before anything compiles
+        try:
+            run, seeds = cli.eval_config(d, {"env.triplet": str(args.triplet)}, args.episodes)
+        except ConfigError as e:
+            raise SystemExit(f"error: {e}") from None
+        if seeds or not (d / "checkpoint").is_dir():
+            raise SystemExit(f"error: {d} has no checkpoint; give a run folder, or a sweep's seed_N")
+        if run.agent != "sac" or not run.agent_config.obs_norm:
             raise SystemExit(f"error: {d} is not a SAC run with agent.obs_norm true; valid choices: such runs")
-    for d in args.run_dir:
-        for line in evaluate(Path(d), args.triplet, args.stds, args.episodes):
+        runs.append((d, run))
+    for d, run in runs:
+        for line in evaluate(d, run, args.stds, args.episodes):
             print(json.dumps(line), flush=True)
 
 

@@ -12,7 +12,8 @@ the mean ± std over the group's seeds (run folders) of each seed's success rate
 every anchor: RGB-Stacking's released state teachers' success and the SLAC report's returns of agents
 trained on triplet 1 (means of 5 seeds). A second table holds, as their own labelled columns, the variants
 (`--column LABEL RUN_DIR ...`), the runs trained with demonstration envs (`--demos` on triplet 1,
-`--demos-on-all` on every triplet) and the pixel policies (`--pixels`), beside the teacher and SLAC. A sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
+`--demos-on-all` on every triplet) and the pixel policies (`--pixels`), beside the teacher and SLAC. A
+sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
 """
 from __future__ import annotations
 

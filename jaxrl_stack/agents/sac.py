@@ -150,12 +150,17 @@ def normalize(stats, obs):
     return jnp.clip((obs - stats["mean"]) / jnp.sqrt(stats["var"] + NORM_EPS), -10.0, 10.0)
 
 
+def held(stats, constant_obs_std: float):
+    """The features constant_obs_std holds at their mean: those whose running variance is below its square."""
+    return stats["var"] < constant_obs_std ** 2
+
+
 def features(config: Config, stats, obs):
     """What actor and critics see: obs standardised (with obs_norm), the config's ignore_obs features and
     those of standard deviation below constant_obs_std 0."""
     x = normalize(stats, obs)
     if config.constant_obs_std > 0:  # Config makes sure the statistics exist
-        x = jnp.where(stats["var"] < config.constant_obs_std ** 2, 0.0, x)
+        x = jnp.where(held(stats, config.constant_obs_std), 0.0, x)
     if config.ignore_obs:
         x = x.at[..., jnp.asarray(config.ignore_obs)].set(0.0)
     return x
