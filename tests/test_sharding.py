@@ -4,11 +4,14 @@ gradient all-reduce and is traced once, a sharded state resumes to the unbroken 
 other than 0 writes nothing, and bad device counts are one-line errors.
 
 The device count must be set before JAX starts, and the rest of the suite runs on one device, so the
-multi-device runs happen in one subprocess (this file run as a script) with
-XLA_FLAGS=--xla_force_host_platform_device_count=4; it writes its run folders and facts.json, which
-the tests read. A persistent compile cache lets a run whose programs are compiled already (a resumed
-run, another process's) load them instead, and the backend's optimisation level 0 compiles faster; both
-sides of every comparison are compiled alike.
+multi-device runs happen in subprocesses (this file run as a script) with
+XLA_FLAGS=--xla_force_host_platform_device_count=4; they write their run folders and facts, which the
+tests read. Compiling takes most of their time, so two subprocesses run side by side (the SAC runs;
+the TD-MPC and SLAC runs), and every run is as short as the checks allow: two evaluation rows. In the
+SAC one, a persistent compile cache lets a run whose programs are compiled already (the resumed run,
+the worker, the sample_together runs' init and evaluation) load them instead. The backend's
+optimisation level 0 and XLA's older CPU fusion emitters compile faster; both sides of every
+comparison are compiled alike.
 """
 import contextlib
 import csv
@@ -26,8 +29,11 @@ import numpy as np
 import pytest
 
 DEVICES = 4
-BASE = {"train.total_steps": 300, "train.num_envs": 4, "train.warmup_steps": 60, "train.eval_every": 100,
-        "train.eval_episodes": 2, "agent.batch_size": 16, "env.episode_length": 20, "train.checkpoint": False}
+# Two chunks of 10 vectorised steps of 4 envs: updates start in the first (SLAC pre-trains at its end),
+# and episodes end in each, so that every column of every row is a number.
+BASE = {"train.total_steps": 80, "train.num_envs": 4, "train.warmup_steps": 20, "train.eval_every": 40,
+        "train.eval_episodes": 2, "agent.batch_size": 16, "env.episode_length": 8, "train.checkpoint": False}
+ROWS = BASE["train.total_steps"] // BASE["train.eval_every"]  # the evaluation rows of every run
 # Tiny agents: each split program compiles in seconds to tens of seconds on a CPU. SLAC runs on the
 # toy task seen as 8x8 images.
 AGENT = {"sac": {"agent.hidden": "16,16"},
@@ -40,8 +46,13 @@ ENV = {"sac": "toy_point", "tdmpc": "toy_point", "slac": "toy_point_pixels"}
 VARIANT = {"together": {"train.sample_together": "true"}}  # agent+variant: the agent with these options
 RUNS = {  # folder -> (agent[+variant], seed, devices, seeds of a sweep)
     "sac-1": ("sac", 0, 1, 0), "sac-4": ("sac", 0, 4, 0), "sweep-1": ("sac", 0, 1, 2), "sweep-2": ("sac", 0, 2, 2),
-    "together-1": ("sac+together", 0, 1, 0), "together-2": ("sac+together", 0, 2, 0),
+    # On sac-4's devices: its init and evaluation programs are the same, and load from the cache.
+    "together-1": ("sac+together", 0, 1, 0), "together-4": ("sac+together", 0, 4, 0),
     "tdmpc-1": ("tdmpc", 0, 1, 0), "tdmpc-2": ("tdmpc", 0, 2, 0), "slac-1": ("slac", 0, 1, 0), "slac-4": ("slac", 0, 4, 0)}
+# The two subprocesses' runs, of about equal compile time. The first also runs the resume, the worker
+# and the bad device counts, whose programs are SAC's, compiled by then.
+PARTS = (("sac-1", "sac-4", "sweep-1", "sweep-2", "together-1", "together-4"),
+         ("tdmpc-1", "tdmpc-2", "slac-1", "slac-4"))
 TIMING = ("wall_time", "sps")
 
 
@@ -61,14 +72,18 @@ def _cli(argv) -> tuple[int, str]:
     return rc, err.getvalue()
 
 
-def _multi_device_runs(out: Path):
-    """The runs and facts that the tests check, on DEVICES forced host devices."""
+def _multi_device_runs(out: Path, part: int):
+    """PARTS[part]'s runs and facts (with part 0 the resume, worker and error checks), on DEVICES
+    forced host devices; the facts go to facts-<part>.json."""
     import jax
 
     from jaxrl_stack import config, loggers, loop, sharding, train
 
     assert jax.local_device_count() == DEVICES
-    config.compile_cache(out / "cache")
+    if part == 0:  # its later runs load SAC's programs
+        config.compile_cache(out / "cache")
+    else:  # no program here is compiled twice, and writing each to a cache (the suite's, inherited) costs time
+        jax.config.update("jax_enable_compilation_cache", False)
     traces = []
     real_build = loop.build
 
@@ -84,6 +99,7 @@ def _multi_device_runs(out: Path):
         return dataclasses.replace(program, chunk=chunk)
 
     loop.build = counting_build
+    loggers.plot = lambda run_dir: None  # returns.png is not checked here, and drawing them takes seconds
     facts = {"traces": {}, "all_reduce": {}, "seconds": {}}
 
     class Facts(loggers.Callback):
@@ -98,33 +114,34 @@ def _multi_device_runs(out: Path):
             facts["traces"][self.name] = traces[-1]
 
     quiet = dict(progress=False, log=lambda m: None)
-    for name, (agent, seed, devices, seeds) in RUNS.items():
+    for name in PARTS[part]:
+        agent, seed, devices, seeds = RUNS[name]
         start = time.perf_counter()
         name_of_agent = agent.partition("+")[0]
         run = config.resolve(ENV[name_of_agent], name_of_agent, seed=seed, overrides=overrides(agent))
         train.train(run, out / name, [Facts(name)], seeds=seeds, devices=devices, **quiet)
         facts["seconds"][name] = time.perf_counter() - start
+    if part == 0:  # the checks that reuse SAC's programs, compiled by now
+        # Stopped at its first evaluation on one device, resumed on DEVICES: both programs are compiled already.
+        run = config.resolve("toy_point", "sac", seed=0, overrides=overrides("sac"))
+        train.train(run, out / "resumed", [Facts("resumed", stop_after=1)], devices=1, **quiet)
+        rc, err = _cli(["train", "--resume", str(out / "resumed"), "--devices", str(DEVICES), "--no-progress"])
+        facts["resume"] = dict(rc=rc, stderr=err)
 
-    # Stopped at its first evaluation on one device, resumed on DEVICES: both programs are compiled already.
-    run = config.resolve("toy_point", "sac", seed=0, overrides=overrides("sac"))
-    train.train(run, out / "resumed", [Facts("resumed", stop_after=1)], devices=1, **quiet)
-    rc, err = _cli(["train", "--resume", str(out / "resumed"), "--devices", str(DEVICES), "--no-progress"])
-    facts["resume"] = dict(rc=rc, stderr=err)
+        sharding.is_main = lambda: False  # as process 1 of several: computes the same, writes nothing
+        facts["worker"] = train.train(run, out / "worker", seeds=0, devices=DEVICES, **quiet)
+        facts["worker_wrote"] = (out / "worker").exists()
 
-    sharding.is_main = lambda: False  # as process 1 of several: computes the same, writes nothing
-    facts["worker"] = train.train(run, out / "worker", seeds=0, devices=DEVICES, **quiet)
-    facts["worker_wrote"] = (out / "worker").exists()
-
-    toy = ["--env", "toy_point", "--agent", "sac", "--total-steps", "300", "--train.warmup_steps", "60",
-           "--agent.batch_size", "16", "--no-progress", "--run-dir", str(out / "refused")]
-    facts["errors"] = {name: _cli(argv) for name, argv in {
-        "too_many": ["train", *toy, "--num-envs", "4", "--devices", "8"],
-        "not_a_count": ["train", *toy, "--num-envs", "4", "--devices", "two"],
-        "envs": ["train", *toy, "--num-envs", "6", "--devices", "4"],
-        "seeds": ["sweep", "--seeds", "3", *toy, "--num-envs", "4", "--devices", "2"],
-    }.items()}
-    facts["refused_wrote"] = (out / "refused").exists()
-    (out / "facts.json").write_text(json.dumps(facts))
+        toy = ["--env", "toy_point", "--agent", "sac", "--total-steps", "80", "--train.warmup_steps", "20",
+               "--agent.batch_size", "16", "--no-progress", "--run-dir", str(out / "refused")]
+        facts["errors"] = {name: _cli(argv) for name, argv in {
+            "too_many": ["train", *toy, "--num-envs", "4", "--devices", "8"],
+            "not_a_count": ["train", *toy, "--num-envs", "4", "--devices", "two"],
+            "envs": ["train", *toy, "--num-envs", "6", "--devices", "4"],
+            "seeds": ["sweep", "--seeds", "3", *toy, "--num-envs", "4", "--devices", "2"],
+        }.items()}
+        facts["refused_wrote"] = (out / "refused").exists()
+    (out / f"facts-{part}.json").write_text(json.dumps(facts))
 
 
 # ---------------------------------------------------------------- the tests
@@ -132,12 +149,30 @@ def _multi_device_runs(out: Path):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("sharding")
-    flags = f"--xla_force_host_platform_device_count={DEVICES} --xla_backend_optimization_level=0"
+    # xla_cpu_use_fusion_emitters=false: XLA's older CPU fusion emitters, which compile these programs in
+    # about two thirds of the time. XLA aborts on a flag it does not know: drop it once jaxlib has none.
+    flags = (f"--xla_force_host_platform_device_count={DEVICES} --xla_backend_optimization_level=0 "
+             f"--xla_cpu_use_fusion_emitters=false")
     env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
                PYTHONPATH=str(Path(__file__).resolve().parent.parent))
-    proc = subprocess.run([sys.executable, __file__, str(out)], env=env, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    return out, json.loads((out / "facts.json").read_text())
+    procs, logs = [], [out / f"part-{part}.log" for part in range(len(PARTS))]
+    try:
+        for part, log in enumerate(logs):  # side by side: each compiles on its own core
+            with open(log, "w") as f:
+                procs.append(subprocess.Popen([sys.executable, __file__, str(out), str(part)], env=env,
+                                              stdout=f, stderr=subprocess.STDOUT))
+        for proc, log in zip(procs, logs):
+            assert proc.wait(timeout=900) == 0, log.read_text()[-4000:]
+    finally:
+        for proc in procs:  # after a failure or a timeout, the other one too
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    facts = json.loads((out / "facts-0.json").read_text())
+    for part in range(1, len(PARTS)):  # the other parts' facts are per run: traces, all-reduces, seconds
+        for key, per_run in json.loads((out / f"facts-{part}.json").read_text()).items():
+            facts[key].update(per_run)
+    return out, facts
 
 
 def _rows(path: Path) -> list[dict]:
@@ -147,14 +182,14 @@ def _rows(path: Path) -> list[dict]:
 
 def _assert_same_rows(a: Path, b: Path):
     rows_a, rows_b = _rows(a), _rows(b)
-    assert len(rows_a) == len(rows_b) == 3
+    assert len(rows_a) == len(rows_b) == ROWS
     for ra, rb in zip(rows_a, rows_b):
         assert ra.keys() == rb.keys()
         for k in ra:
             np.testing.assert_allclose(rb[k], ra[k], rtol=1e-3, atol=1e-5, err_msg=f"{b} {k} at {ra['env_steps']}")
 
 
-@pytest.mark.parametrize("one,split", [("sac-1", "sac-4"), ("together-1", "together-2"), ("tdmpc-1", "tdmpc-2"),
+@pytest.mark.parametrize("one,split", [("sac-1", "sac-4"), ("together-1", "together-4"), ("tdmpc-1", "tdmpc-2"),
                                        ("slac-1", "slac-4")])
 def test_a_split_run_writes_the_one_device_rows(runs, one, split):
     out, _ = runs
@@ -227,4 +262,4 @@ def test_the_host_variables_are_parsed_and_checked():
 
 
 if __name__ == "__main__":
-    _multi_device_runs(Path(sys.argv[1]))
+    _multi_device_runs(Path(sys.argv[1]), int(sys.argv[2]))
