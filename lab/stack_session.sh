@@ -6,8 +6,9 @@
 # runs/stack/JOB-sSxK/seed_N.
 #   sac:S            jaxrl-stack train --env stack --agent sac --preset gpu --seed S (no demonstrations; the
 #                    preset's curriculum starts 20 % of training episodes each with red held, with the open
-#                    gripper around it and with red held over blue)
-#   sac_curriculum3:S the sac job under its earlier name, which names its run folders
+#                    gripper around it and with red held over blue; features that barely vary held at their mean)
+#   sac_curriculum3:S the sac job as it was before the preset held its constant features
+#                    (--agent.constant_obs_std 0); every SAC job below but sac_const starts from it
 #   sac_curriculum:S the same with two of the starts (--env.above 0)
 #   sac_all:S        the sac job on every triplet (--env.triplet 0)
 #   sac_all_wide:S   the sac_all job with twice the widths (--agent.hidden 512,512,512
@@ -26,9 +27,9 @@
 #   sac_stacked:S    the sac job with the twin critics as one vmapped MLP (--agent.critic_stacked true)
 #   sac_no_sizes:S   the sac job (triplet 1) blind to the objects' sizes, features 51-59, which are constant on
 #                    triplet 1 and new on the others (--agent.ignore_obs 51,...,59)
-#   sac_const:S      the sac job (triplet 1) holding the features that barely vary in its training at their
-#                    mean (--agent.constant_obs_std 0.01, the standardisation's floor: on triplet 1 the base's
-#                    and the distractor's heights, their velocities and the sizes)
+#   sac_const:S      the sac job with the option it now has spelled out (triplet 1): the features that barely
+#                    vary in its training held at their mean (--agent.constant_obs_std 0.01, the standardisation's
+#                    floor: on triplet 1 the base's and the distractor's heights, their velocities and the sizes)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S
 #   tdmpc_prior:S    the tdmpc job at 1024 envs (52 with the oracle), 16 updates of 2048 per vectorised step,
 #                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans,
@@ -69,6 +70,7 @@ tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --
             --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
             --train.total_steps 6144000 --train.eval_every 256000)  # the tdmpc_* jobs but their starts
 curriculum=(--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)  # the sac preset's starts
+sac0=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0)  # the sac preset before it held features
 tops=()  # the run folders (one per job, a sweep's holding its seeds'), evaluated and brought back
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:} count=0
@@ -77,24 +79,25 @@ for job in "${jobs[@]}"; do
   tops+=("$name-s$tag")
   if [ "$count" -gt 0 ]; then command=sweep seeds=(--seeds "$count"); fi
   case $name in
-    sac|sac_curriculum3) args=(--env stack --agent sac --preset gpu) ;;
-    sac_curriculum) args=(--env stack --agent sac --preset gpu --env.above 0) ;;
-    sac_all) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
-    sac_all_wide) args=(--env stack --agent sac --preset gpu --env.triplet 0 --agent.hidden 512,512,512
+    sac) args=(--env stack --agent sac --preset gpu) ;;
+    sac_curriculum3) args=("${sac0[@]}") ;;
+    sac_curriculum) args=("${sac0[@]}" --env.above 0) ;;
+    sac_all) args=("${sac0[@]}" --env.triplet 0) ;;
+    sac_all_wide) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                         --agent.critic_hidden 1024,1024,512) ;;
-    sac_all_wide_w45) args=(--env stack --agent sac --preset gpu --env.triplet 0 --agent.hidden 512,512,512
+    sac_all_wide_w45) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                             --agent.critic_hidden 1024,1024,512 --env.triplet_weights 1,0.5,1,1.5,2) ;;
-    sac_all_wide_no_ln) args=(--env stack --agent sac --preset gpu --env.triplet 0 --agent.hidden 512,512,512
+    sac_all_wide_no_ln) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                               --agent.critic_hidden 1024,1024,512 --agent.critic_layer_norm false) ;;
-    sac_all_utd16) args=(--env stack --agent sac --preset gpu --env.triplet 0 --train.updates_per_step 16) ;;
-    sac_demos) args=(--env stack --agent sac --preset gpu "${demos[@]}") ;;
-    sac_demos_triplet0) args=(--env stack --agent sac --preset gpu "${demos[@]}" --env.triplet 0) ;;
-    sac_all_demos) args=(--env stack --agent sac --preset gpu --env.triplet 0 --train.demo_envs 52) ;;
-    sac_nstep1) args=(--env stack --agent sac --preset gpu --agent.n_step 1) ;;
-    sac_no_ln) args=(--env stack --agent sac --preset gpu --agent.critic_layer_norm false) ;;
-    sac_no_sizes) args=(--env stack --agent sac --preset gpu --agent.ignore_obs 51,52,53,54,55,56,57,58,59) ;;
+    sac_all_utd16) args=("${sac0[@]}" --env.triplet 0 --train.updates_per_step 16) ;;
+    sac_demos) args=("${sac0[@]}" "${demos[@]}") ;;
+    sac_demos_triplet0) args=("${sac0[@]}" "${demos[@]}" --env.triplet 0) ;;
+    sac_all_demos) args=("${sac0[@]}" --env.triplet 0 --train.demo_envs 52) ;;
+    sac_nstep1) args=("${sac0[@]}" --agent.n_step 1) ;;
+    sac_no_ln) args=("${sac0[@]}" --agent.critic_layer_norm false) ;;
+    sac_no_sizes) args=("${sac0[@]}" --agent.ignore_obs 51,52,53,54,55,56,57,58,59) ;;
     sac_const) args=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0.01) ;;
-    sac_stacked) args=(--env stack --agent sac --preset gpu --agent.critic_stacked true) ;;
+    sac_stacked) args=("${sac0[@]}" --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;
     tdmpc_curriculum) args=("${tdmpc_wide[@]}" "${curriculum[@]}") ;;
