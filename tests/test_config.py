@@ -70,7 +70,7 @@ def test_shipped_presets_name_only_real_options():
 
 
 @pytest.mark.parametrize("agent, env, saved", [
-    ("sac", "stack", "sac_gpu_preset_s3_config.json"),
+    ("sac", "stack", "sac_const_gpu_preset_s0x3_config.json"),
     ("dagger", "stack_pixels", "dagger_pixels_gpu_preset_s0_config.json"),
 ])
 def test_stacking_gpu_presets_are_the_measured_configurations(agent, env, saved, tmp_path):
