@@ -50,8 +50,9 @@
 # them (50 episodes each) took 84 s together on an H200, 15 (three seeds' folders each) about 250 s on
 # an H100, 5 of a wide sweep about 200 s and 10 single-seed ones more than 190 s on an H200, so leave
 # BUDGET_S 250 s short of the call's limit, or evaluate in a call of its own.
-# BUDGET_S counts from a run's own start, after imports and env building; a wide sweep's 540 s run in a
-# 585 s call was cut off before it saved anything, so leave at least 60 s for that and the archive.
+# BUDGET_S counts from just after a run's imports, and saving its state (3.5 GB for a wide sweep) comes
+# after it: a wide sweep given 540 s in a 585 s call was cut off before it had saved anything, so leave
+# at least 60 s of the call for those and the archive.
 # Each run stops at its last evaluation within BUDGET_S and saves its full state (state.npz, with the
 # replay) in runs/stack/JOB-sSEED. A job whose folder already has a state.npz resumes from it, so a
 # later call on the same warm machine continues the run; one whose run finished there is not trained
