@@ -7,7 +7,9 @@ A diagnostic for runs trained before `--agent.constant_obs_std` existed: it rest
 that option on the restored agent for each value of `--stds` (0: the agent as trained), and plays
 `--episodes` deterministic episodes of the task's own starts on `--triplet`. Each line names the features
 the value holds (those whose running standard deviation in training is below it), the mean return and the
-success rate. A run trained with the option set acts with it already; the option's real measure is a run
+success rate (on the last step), and where the episodes went: the share that stacked at any step
+(`success_ever`) and that grasped red at any step (`grasped_ever`), and how many episodes reached each
+highest reward stage (`max_stage_counts`, stages 0-4 of docs/stack.md). A run trained with the option set acts with it already; the option's real measure is a run
 trained with it.
 """
 from __future__ import annotations
@@ -46,14 +48,17 @@ def evaluate(run_dir: Path, run, stds, episodes: int, key_offset: int = 20_000):
             def step(state, key):
                 action, _ = module.act(agent, None, state.obs, jnp.zeros(state.obs.shape[:1], bool), key, False)
                 state = jax.vmap(env.step)(state, action)
-                return state, (state.reward, state.metrics["success"])
+                m = state.metrics
+                return state, (state.reward, m["success"], m["grasped"], m["stage"])
             return jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), steps))[1]
 
-        reward, success = map(np.asarray, play(start))
+        reward, success, grasped, stage = map(np.asarray, play(start))
         held = np.flatnonzero(np.asarray(sac.held(trained.obs_stats, float(std)))).tolist()
         out.append(dict(run_dir=str(run_dir), triplet=run.env_options["triplet"], constant_obs_std=float(std),
                         episodes=episodes, held=held, return_mean=float(reward.sum(0).mean()),
-                        success_rate=float(success[-1].mean())))
+                        success_rate=float(success[-1].mean()), success_ever=float(success.max(0).mean()),
+                        grasped_ever=float(grasped.max(0).mean()),
+                        max_stage_counts=np.bincount(stage.max(0).astype(int), minlength=5).tolist()))
     return out
 
 
