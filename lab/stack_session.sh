@@ -74,7 +74,8 @@ tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --
             --train.updates_per_step 16 --agent.batch_size 2048 --train.warmup_steps 102400
             --train.total_steps 6144000 --train.eval_every 256000)  # the tdmpc_* jobs but their starts
 curriculum=(--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)  # the sac preset's starts
-sac0=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0)  # the sac preset before it held features
+sac=(--env stack --agent sac --preset gpu)  # the sac job
+sac0=("${sac[@]}" --agent.constant_obs_std 0)  # the sac preset before it held features
 tops=()  # the run folders (one per job, a sweep's holding its seeds'), evaluated and brought back
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:} count=0
@@ -83,11 +84,11 @@ for job in "${jobs[@]}"; do
   tops+=("$name-s$tag")
   if [ "$count" -gt 0 ]; then command=sweep seeds=(--seeds "$count"); fi
   case $name in
-    sac) args=(--env stack --agent sac --preset gpu) ;;
+    sac) args=("${sac[@]}") ;;
     sac_curriculum3) args=("${sac0[@]}") ;;
     sac_curriculum) args=("${sac0[@]}" --env.above 0) ;;
     sac_all) args=("${sac0[@]}" --env.triplet 0) ;;
-    sac_all_held) args=(--env stack --agent sac --preset gpu --env.triplet 0) ;;
+    sac_all_held) args=("${sac[@]}" --env.triplet 0) ;;
     sac_all_wide) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                         --agent.critic_hidden 1024,1024,512) ;;
     sac_all_wide_w45) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
@@ -101,7 +102,7 @@ for job in "${jobs[@]}"; do
     sac_nstep1) args=("${sac0[@]}" --agent.n_step 1) ;;
     sac_no_ln) args=("${sac0[@]}" --agent.critic_layer_norm false) ;;
     sac_no_sizes) args=("${sac0[@]}" --agent.ignore_obs 51,52,53,54,55,56,57,58,59) ;;
-    sac_const) args=(--env stack --agent sac --preset gpu --agent.constant_obs_std 0.01) ;;
+    sac_const) args=("${sac[@]}" --agent.constant_obs_std 0.01) ;;
     sac_stacked) args=("${sac0[@]}" --agent.critic_stacked true) ;;
     tdmpc) args=(--env stack --agent tdmpc --preset gpu) ;;
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;

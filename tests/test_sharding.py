@@ -132,8 +132,9 @@ def _multi_device_runs(out: Path, part: int):
         facts["worker"] = train.train(run, out / "worker", seeds=0, devices=DEVICES, **quiet)
         facts["worker_wrote"] = (out / "worker").exists()
 
-        toy = ["--env", "toy_point", "--agent", "sac", "--total-steps", "80", "--train.warmup_steps", "20",
-               "--agent.batch_size", "16", "--no-progress", "--run-dir", str(out / "refused")]
+        toy = ["--env", "toy_point", "--agent", "sac", "--total-steps", str(BASE["train.total_steps"]),
+               "--train.warmup_steps", str(BASE["train.warmup_steps"]), "--agent.batch_size",
+               str(BASE["agent.batch_size"]), "--no-progress", "--run-dir", str(out / "refused")]
         facts["errors"] = {name: _cli(argv) for name, argv in {
             "too_many": ["train", *toy, "--num-envs", "4", "--devices", "8"],
             "not_a_count": ["train", *toy, "--num-envs", "4", "--devices", "two"],
