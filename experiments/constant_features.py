@@ -5,12 +5,13 @@
 
 A diagnostic for a run's features and episodes: it restores the checkpoint, sets
 `agent.constant_obs_std` on the restored agent for each value of `--stds` (the run's own value: the
-agent as trained; 0: nothing held), and plays `--episodes` deterministic episodes of the task's own starts on `--triplet`. Each line names
-the features the value holds (those whose running standard deviation in training is below it), the mean
-return and the success rate (on the last step), and where the episodes went: the share that stacked at
-any step (`success_ever`) and that grasped red at any step (`grasped_ever`), and how many episodes
-reached each highest reward stage (`max_stage_counts`, stages 0-4 of docs/stack.md). For runs trained
-before the option existed, the option's real measure is a run trained with it.
+agent as trained; 0: nothing held), and plays `--episodes` deterministic episodes of the task's own
+starts on `--triplet`. Each line names the features the value holds (those whose running standard
+deviation in training is below it), the mean return and the success rate (on the last step), and where
+the episodes went: the share that stacked at any step (`success_ever`) and that grasped red at any step
+(`grasped_ever`), and how many episodes reached each highest reward stage (`max_stage_counts`, stages
+0-4 of docs/stack.md). For runs trained before the option existed, the option's real measure is a run
+trained with it.
 """
 from __future__ import annotations
 
