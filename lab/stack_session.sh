@@ -12,6 +12,7 @@
 #   sac_curriculum:S the same with two of the starts (--env.above 0)
 #   sac_all:S        the sac job on every triplet (--env.triplet 0)
 #   sac_all_held:S   the sac job as it is on every triplet (--env.triplet 0), which holds the sizes too
+#   sac_all_held_no_ln:S the sac_all_held job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_all_wide:S   the sac_all job with twice the widths (--agent.hidden 512,512,512
 #                    --agent.critic_hidden 1024,1024,512)
 #   sac_all_wide_no_ln:S the sac_all_wide job without LayerNorm in the critics (--agent.critic_layer_norm false)
@@ -89,6 +90,7 @@ for job in "${jobs[@]}"; do
     sac_curriculum) args=("${sac0[@]}" --env.above 0) ;;
     sac_all) args=("${sac0[@]}" --env.triplet 0) ;;
     sac_all_held) args=("${sac[@]}" --env.triplet 0) ;;
+    sac_all_held_no_ln) args=("${sac[@]}" --env.triplet 0 --agent.critic_layer_norm false) ;;
     sac_all_wide) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                         --agent.critic_hidden 1024,1024,512) ;;
     sac_all_wide_w45) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
@@ -111,7 +113,7 @@ for job in "${jobs[@]}"; do
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
-    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_all_held, sac_all_wide, sac_all_wide_w45, sac_all_wide_no_ln, sac_all_utd16, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, sac_no_sizes, sac_const, tdmpc, tdmpc_prior, tdmpc_curriculum, tdmpc_curriculum_norm, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
+    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_all_held, sac_all_held_no_ln, sac_all_wide, sac_all_wide_w45, sac_all_wide_no_ln, sac_all_utd16, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, sac_no_sizes, sac_const, tdmpc, tdmpc_prior, tdmpc_curriculum, tdmpc_curriculum_norm, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
