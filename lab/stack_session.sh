@@ -113,7 +113,7 @@ for job in "${jobs[@]}"; do
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
-    *) echo "unknown job $name: sac, sac_curriculum3, sac_curriculum, sac_all, sac_all_held, sac_all_held_no_ln, sac_all_wide, sac_all_wide_w45, sac_all_wide_no_ln, sac_all_utd16, sac_demos, sac_demos_triplet0, sac_all_demos, sac_nstep1, sac_no_ln, sac_stacked, sac_no_sizes, sac_const, tdmpc, tdmpc_prior, tdmpc_curriculum, tdmpc_curriculum_norm, dagger, dagger_pixels, dagger_pixels4"; exit 2 ;;
+    *) echo "unknown job $name: $(sed -n 's/^    \([a-z0-9_]*\)) args=.*/\1/p' "$0" | paste -sd, - | sed 's/,/, /g')"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
