@@ -84,6 +84,29 @@ def test_updates_imitate_the_oracle_on_the_state_and_skip_masked_rows(stack_stat
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
 
 
+def test_ema_decay_acts_with_the_moving_average_of_the_trained_parameters(stack_states):
+    # Three updates with ema_decay 0.75: the acting parameters are 0.75 * previous average + 0.25 * trained after
+    # each, so they lag the trained ones, and the action is that of the average. With 0 there is no average.
+    spec = envs.spec(envs.make("stack"))
+    batch = dict(obs=stack_states[None], action=jnp.zeros((1, 64, 5)), mask=jnp.ones((1, 64)))
+    plain = jax.jit(lambda k: dagger.init(k, spec, dagger.Config(hidden=(32,), lr=1e-2)))(jax.random.PRNGKey(0))
+    assert plain.average is None and dagger.acting_params(plain) is plain.policy
+    state = jax.jit(lambda k: dagger.init(k, spec, dagger.Config(hidden=(32,), lr=1e-2, ema_decay=0.75)))(
+        jax.random.PRNGKey(0))
+    expected = state.policy
+    for i in range(3):
+        state = update(state, batch, jax.random.PRNGKey(i))[0]
+        expected = jax.tree.map(lambda a, p: 0.75 * a + 0.25 * p, expected, state.policy)
+    for x, y, p in zip(jax.tree.leaves(state.average), jax.tree.leaves(expected), jax.tree.leaves(state.policy)):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(jax.tree.leaves(state.average)[0], jax.tree.leaves(state.policy)[0])
+    averaged = act(state, (), stack_states, jnp.zeros(64), None, False)[0]
+    trained = act(state.replace(average=state.policy), (), stack_states, jnp.zeros(64), None, False)[0]
+    assert not np.allclose(averaged, trained)
+    with pytest.raises(ValueError, match="agent.ema_decay=1.0 is not valid"):
+        dagger.Config(ema_decay=1.0)
+
+
 def test_an_env_without_the_stack_state_is_a_one_line_error():
     with pytest.raises(ConfigError, match="agent dagger learns from the stack oracle"):
         resolve("cheetah_run", "dagger", profile="cpu")

@@ -18,6 +18,10 @@ trajectories alone would not. The loop's `train.demo_envs` lets the first envs a
 mixture (beta) of the original algorithm. In updates, the images are shifted at random by up to `shift`
 pixels (DrQ's augmentation), as in sac_asym.
 
+With `ema_decay` > 0 the policy that acts (in training and in evaluation) is an exponential moving
+average of the trained parameters, updated after every Adam step, which smooths the step-to-step
+noise of the regression (Polyak averaging of the iterates).
+
 Exploration (`noise`) adds Gaussian noise to the policy's action while training, which widens the
 states the oracle labels. Evaluation acts with the policy alone.
 
@@ -63,12 +67,17 @@ class Config:
     """Random shift of the images in updates, up to this many pixels each way (DrQ); 0: off."""
     conv_dtype: str = "float32"
     """Compute type of the encoder's convolutions, float32 or bfloat16."""
+    ema_decay: float = 0.0
+    """Act with a moving average of the parameters, avg <- decay * avg + (1 - decay) * new after each
+    update; 0: act with the trained parameters themselves."""
 
     def __post_init__(self):
         if self.conv_dtype not in CONV_DTYPES:
             raise ValueError(f"agent.conv_dtype={self.conv_dtype!r} is not valid; valid: {', '.join(CONV_DTYPES)}")
         if isinstance(self.shift, bool) or not isinstance(self.shift, int) or self.shift < 0:
             raise ValueError(f"agent.shift={self.shift!r} is not valid; valid choices: an integer >= 0")
+        if not 0 <= self.ema_decay < 1:
+            raise ValueError(f"agent.ema_decay={self.ema_decay!r} is not valid; valid choices: a number in [0, 1)")
         if not self.noise >= 0:
             raise ValueError(f"agent.noise={self.noise!r} is not valid; valid choices: a number >= 0")
 
@@ -79,6 +88,7 @@ class AgentState:
     opt: Any
     step: jax.Array
     obs_stats: Any  # sac's running statistics on a state observation with obs_norm, else None
+    average: Any  # the moving average of `policy` that acts, with ema_decay > 0, else None
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
@@ -126,12 +136,17 @@ def init(key, spec, config: Config) -> AgentState:
         stats = sac.init_stats(config, size)
     params = net.init(key, example)
     return AgentState(policy=params, opt=optax.adam(config.lr).init(params), step=jnp.zeros((), jnp.int32),
-                      obs_stats=stats, config=config, spec=spec)
+                      obs_stats=stats, average=params if config.ema_decay > 0 else None, config=config, spec=spec)
+
+
+def acting_params(state: AgentState):
+    """The parameters that act: the moving average with ema_decay > 0, else the trained ones."""
+    return state.policy if state.average is None else state.average
 
 
 def act(state: AgentState, carry, obs, first, key, explore: bool):
-    """tanh of the policy's output on what it reads (policy_input); Gaussian noise added when exploring."""
-    action = jnp.tanh(network(state.config, state.spec).apply(state.policy, policy_input(state, obs)))
+    """tanh of the acting policy's output on what it reads (policy_input); Gaussian noise added when exploring."""
+    action = jnp.tanh(network(state.config, state.spec).apply(acting_params(state), policy_input(state, obs)))
     if explore and state.config.noise > 0:
         action = jnp.clip(action + state.config.noise * jax.random.normal(key, action.shape), -1.0, 1.0)
     return action, carry
@@ -157,7 +172,9 @@ def update(state: AgentState, batch, key):
     (value, action), grads = jax.value_and_grad(loss, has_aux=True)(state.policy, state, inputs, labels, weight)
     updates, opt = optax.adam(cfg.lr).update(grads, state.opt, state.policy)
     agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(labels[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
-    state = state.replace(policy=optax.apply_updates(state.policy, updates), opt=opt, step=state.step + 1)
+    policy = optax.apply_updates(state.policy, updates)
+    average = None if state.average is None else optax.incremental_update(policy, state.average, 1 - cfg.ema_decay)
+    state = state.replace(policy=policy, average=average, opt=opt, step=state.step + 1)
     return state, dict(imitation_loss=value, gripper_agreement=agree, grad_norm=optax.tree.norm(grads))
 
 
