@@ -97,7 +97,7 @@ def test_ema_decay_acts_with_the_moving_average_of_the_trained_parameters(stack_
     for i in range(3):
         state = update(state, batch, jax.random.PRNGKey(i))[0]
         expected = jax.tree.map(lambda a, p: 0.75 * a + 0.25 * p, expected, state.policy)
-    for x, y, p in zip(jax.tree.leaves(state.average), jax.tree.leaves(expected), jax.tree.leaves(state.policy)):
+    for x, y in zip(jax.tree.leaves(state.average), jax.tree.leaves(expected)):
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
     assert not np.allclose(jax.tree.leaves(state.average)[0], jax.tree.leaves(state.policy)[0])
     averaged = act(state, (), stack_states, jnp.zeros(64), None, False)[0]
