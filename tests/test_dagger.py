@@ -107,6 +107,32 @@ def test_ema_decay_acts_with_the_moving_average_of_the_trained_parameters(stack_
         dagger.Config(ema_decay=1.0)
 
 
+def test_lr_decay_updates_steps_along_a_cosine_to_the_final_scale(stack_states):
+    # Adam's step is -lr_t * m_hat / (sqrt(v_hat) + eps); reading m and v from the optimiser's state gives the
+    # rate each update used, which follows lr * (f + (1 - f) * (1 + cos(pi * t / T)) / 2) and stays at lr * f.
+    spec = envs.spec(envs.make("stack"))
+    lr, steps, final = 1e-2, 4, 0.1
+    state = jax.jit(lambda k: dagger.init(k, spec, dagger.Config(hidden=(32,), lr=lr, lr_decay_updates=steps,
+                                                                 lr_final_scale=final)))(jax.random.PRNGKey(0))
+    batch = dict(obs=stack_states[None], action=jnp.zeros((1, 64, 5)), mask=jnp.ones((1, 64)))
+    rates = []
+    for t in range(1, 7):
+        old = state.policy
+        state = update(state, batch, jax.random.PRNGKey(t))[0]
+        adam = state.opt[0]
+        kernel = lambda tree: np.asarray(tree["params"]["Dense_0"]["kernel"], np.float64)
+        direction = (kernel(adam.mu) / (1 - 0.9 ** t)) / (np.sqrt(kernel(adam.nu) / (1 - 0.999 ** t)) + 1e-8)
+        delta = kernel(state.policy) - kernel(old)
+        big = np.abs(direction) > 0.1
+        rates.append(float(np.median(-delta[big] / direction[big])))
+    expected = [lr * (final + (1 - final) * (1 + np.cos(np.pi * min(t, steps) / steps)) / 2) for t in range(6)]
+    np.testing.assert_allclose(rates, expected, rtol=1e-3)
+    with pytest.raises(ValueError, match="agent.lr_final_scale=2 is not valid"):
+        dagger.Config(lr_final_scale=2)
+    with pytest.raises(ValueError, match="agent.lr_decay_updates=-1 is not valid"):
+        dagger.Config(lr_decay_updates=-1)
+
+
 def test_an_env_without_the_stack_state_is_a_one_line_error():
     with pytest.raises(ConfigError, match="agent dagger learns from the stack oracle"):
         resolve("cheetah_run", "dagger", profile="cpu")

@@ -18,6 +18,10 @@ trajectories alone would not. The loop's `train.demo_envs` lets the first envs a
 mixture (beta) of the original algorithm. In updates, the images are shifted at random by up to `shift`
 pixels (DrQ's augmentation), as in sac_asym.
 
+With `lr_decay_updates` > 0 the Adam rate follows a cosine from `lr` down to `lr * lr_final_scale` over
+that many updates and stays there, so the regression's step-to-step noise shrinks as the run ends; the
+count is of updates, (total_steps - warmup_steps) / num_envs * updates_per_step for a whole run.
+
 With `ema_decay` > 0 the policy that acts (in training and in evaluation) is an exponential moving
 average of the trained parameters, updated after every Adam step, which smooths the step-to-step
 noise of the regression (Polyak averaging of the iterates).
@@ -67,6 +71,10 @@ class Config:
     """Random shift of the images in updates, up to this many pixels each way (DrQ); 0: off."""
     conv_dtype: str = "float32"
     """Compute type of the encoder's convolutions, float32 or bfloat16."""
+    lr_decay_updates: int = 0
+    """Updates over which the learning rate follows a cosine from lr to lr * lr_final_scale; 0: constant."""
+    lr_final_scale: float = 0.1
+    """The learning rate at the end of the cosine, as a fraction of lr (with lr_decay_updates > 0)."""
     ema_decay: float = 0.0
     """Act with a moving average of the parameters, avg <- decay * avg + (1 - decay) * new after each
     update; 0: act with the trained parameters themselves."""
@@ -78,6 +86,13 @@ class Config:
             raise ValueError(f"agent.shift={self.shift!r} is not valid; valid choices: an integer >= 0")
         if not 0 <= self.ema_decay < 1:
             raise ValueError(f"agent.ema_decay={self.ema_decay!r} is not valid; valid choices: a number in [0, 1)")
+        if isinstance(self.lr_decay_updates, bool) or not isinstance(self.lr_decay_updates, int) \
+                or self.lr_decay_updates < 0:
+            raise ValueError(f"agent.lr_decay_updates={self.lr_decay_updates!r} is not valid; "
+                             "valid choices: an integer >= 0")
+        if not 0 <= self.lr_final_scale <= 1:
+            raise ValueError(f"agent.lr_final_scale={self.lr_final_scale!r} is not valid; "
+                             "valid choices: a number in [0, 1]")
         if not self.noise >= 0:
             raise ValueError(f"agent.noise={self.noise!r} is not valid; valid choices: a number >= 0")
 
@@ -101,6 +116,13 @@ class PixelPolicy(nn.Module):
 
     def __call__(self, images):
         return self.head(self.encoder(images))
+
+
+def optimizer(config: Config) -> optax.GradientTransformation:
+    """Adam at lr, or along the cosine of lr_decay_updates (whose step count lives in the optimiser's state)."""
+    if config.lr_decay_updates == 0:
+        return optax.adam(config.lr)
+    return optax.adam(optax.cosine_decay_schedule(config.lr, config.lr_decay_updates, config.lr_final_scale))
 
 
 def network(config: Config, spec) -> nn.Module:
@@ -135,7 +157,7 @@ def init(key, spec, config: Config) -> AgentState:
         example = jnp.zeros((1, size))
         stats = sac.init_stats(config, size)
     params = net.init(key, example)
-    return AgentState(policy=params, opt=optax.adam(config.lr).init(params), step=jnp.zeros((), jnp.int32),
+    return AgentState(policy=params, opt=optimizer(config).init(params), step=jnp.zeros((), jnp.int32),
                       obs_stats=stats, average=params if config.ema_decay > 0 else None, config=config, spec=spec)
 
 
@@ -170,7 +192,7 @@ def update(state: AgentState, batch, key):
         state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
     inputs = policy_input(state, obs, key if state.spec.has_pixels else None)
     (value, action), grads = jax.value_and_grad(loss, has_aux=True)(state.policy, state, inputs, labels, weight)
-    updates, opt = optax.adam(cfg.lr).update(grads, state.opt, state.policy)
+    updates, opt = optimizer(cfg).update(grads, state.opt, state.policy)
     agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(labels[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
     policy = optax.apply_updates(state.policy, updates)
     average = None if state.average is None else optax.incremental_update(policy, state.average, 1 - cfg.ema_decay)
