@@ -159,3 +159,24 @@ def test_pixel_training_is_one_trace(monkeypatch):
     program = train.build(run)[3]
     jax.jit(program.chunk).lower(jax.eval_shape(program.init, jax.random.PRNGKey(0)))
     assert traces == [(1, 8) + envs.spec(envs.make("stack_pixels", size=SIZE)).obs["pixels"].shape] * 2
+
+
+def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_path, capsys):
+    # Trained on triplet 1's cameras, evaluated on triplet 4 from the run folder: the saved pixel agent acts on
+    # triplet 4's images (its objects' shapes), and the JSON names the one option changed.
+    import json
+
+    run_dir = tmp_path / "run"
+    assert cli.main(["train", "--env", "stack_pixels", "--agent", "dagger", "--preset", "cpu", "--run-dir", str(run_dir),
+                     "--no-progress", "--env.size", "8", "--env.episode_steps", "6", "--num-envs", "2",
+                     "--total-steps", "24", "--train.warmup_steps", "12", "--train.eval_every", "24",
+                     "--train.eval_episodes", "2", "--agent.base_depth", "4", "--agent.feature_size", "8",
+                     "--agent.hidden", "8", "--agent.batch_size", "8", "--train.demo_envs", "1"]) == 0
+    capsys.readouterr()
+    assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "4", "--episodes", "3", "--json"]) == 0
+    ev = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert ev["changed_env_options"] == {"triplet": 4} and ev["episodes"] == 3
+    assert ev["config"]["env"] == "stack_pixels" and ev["config"]["env_options"]["size"] == 8
+    assert 0.0 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["return_mean"])
+    assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "6"]) == 2
+    assert "env.triplet" in capsys.readouterr().err
