@@ -81,16 +81,23 @@ def episode_fps(env) -> float:
     return 1.0 / (float(dt) * int(getattr(env, "action_repeat", 1)))
 
 
-def write_video(path, env, states, fps: float | None = None, cameras=None, height: int = 240,
-                width: int | None = None) -> pathlib.Path:
-    """Renders `states` (see render_frames) and writes MP4, or GIF without an encoder; returns the path.
+def observation_panel(pixels, height: int) -> np.ndarray:
+    """A pixel agent's own input [T, h, w, C] (uint8) as frames [T, height, ..., 3], scaled by nearest
+    neighbour: C = 3 as it is, C = 6 (two cameras on the channel axis) side by side, C = 1 as grey."""
+    pixels = np.asarray(pixels)
+    if pixels.shape[-1] == 1:
+        pixels = np.repeat(pixels, 3, axis=-1)
+    elif pixels.shape[-1] % 3 == 0 and pixels.shape[-1] > 3:
+        pixels = np.concatenate(np.split(pixels, pixels.shape[-1] // 3, axis=-1), axis=2)
+    h, w = pixels.shape[1:3]
+    width = max(1, round(w * height / h))
+    return pixels[:, np.arange(height) * h // height][:, :, np.arange(width) * w // width]
 
-    `fps` defaults to real time (`episode_fps(env)`).
-    """
+
+def write_frames(path, frames, fps: float) -> pathlib.Path:
+    """Writes uint8 frames [T, H, W, 3] as MP4, or GIF without an encoder; returns the path written."""
     import imageio
 
-    fps = fps or episode_fps(env)
-    frames = render_frames(env, states, cameras=cameras, height=height, width=width)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".mp4" and has_mp4_encoder():
@@ -100,3 +107,20 @@ def write_video(path, env, states, fps: float | None = None, cameras=None, heigh
     path = path.with_suffix(".gif")
     imageio.mimwrite(path, list(frames), duration=1000.0 / fps, loop=0)
     return path
+
+
+def write_video(path, env, states, fps: float | None = None, cameras=None, height: int = 240,
+                width: int | None = None, observations: bool = False) -> pathlib.Path:
+    """Renders `states` (see render_frames) and writes MP4, or GIF without an encoder; returns the path.
+
+    `fps` defaults to real time (`episode_fps(env)`). With `observations`, the states' own pixel
+    observations (`state.obs["pixels"]`, what a pixel agent read at each step) follow the rendered
+    cameras on the right, scaled to the same height (observation_panel).
+    """
+    fps = fps or episode_fps(env)
+    frames = render_frames(env, states, cameras=cameras, height=height, width=width)
+    if observations:
+        obs = states.obs if not isinstance(states, (list, tuple)) else \
+            jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *[s.obs for s in states])
+        frames = np.concatenate([frames, observation_panel(obs["pixels"], frames.shape[1])], axis=2)
+    return write_frames(path, frames, fps)

@@ -95,7 +95,8 @@ def _parser():
     e.add_argument("--run-dir", required=True, help="a training run's folder, or one seed's of a sweep (D/seed_N)")
     e.add_argument("--episodes", type=int, default=10, help="evaluation episodes, run in parallel envs")
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode")
+    e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode; a pixel agent's "
+                   "own input follows the cameras on the right")
     e.add_argument("--video-size", type=int, default=256)
     _add_compile_cache(e)
     lst = sub.add_parser("list", help="list envs and agents, or one's options with defaults and docs")

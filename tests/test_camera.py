@@ -243,6 +243,43 @@ def test_video_of_an_episode(tmp_path):
     assert len(frames) == 3 and frames[0].shape[:2] == (24, 64)  # two cameras side by side
 
 
+def test_the_video_of_a_pixel_agent_shows_its_input_beside_the_cameras(tmp_path):
+    # jaxrl_stack.video.record on a pixel env: the rendered camera, then the 8 x 8 observation the agent acted
+    # on at each step, scaled to the video's 16 rows; the frames follow the episode (6 states, 5 steps).
+    import imageio
+
+    from envs import core
+    from envs.pixels import Pixels
+    from jaxrl_stack import agents
+    from jaxrl_stack.video import episode_states, record
+
+    env = Pixels(core.wrap(_Shuffle(), episode_length=5), ("front",), 8)
+    module = agents.get("random")
+    agent_state = module.init(jax.random.PRNGKey(0), envs.spec(env), module.Config())
+    path = record(env, module, agent_state, tmp_path, size=16)
+    frames = np.asarray(imageio.mimread(path))
+    width = 16 * 4 // 3 + 16
+    assert frames.shape[:2] == (6, 16) and frames.shape[2] in (width, width // 2 * 2)  # MP4 crops to even sides
+    pixels = np.asarray(episode_states(env, module, agent_state).obs["pixels"])
+    panel = frames[:, :, 16 * 4 // 3:].astype(int)
+    expected = np.repeat(np.repeat(pixels, 2, 1), 2, 2).astype(int)[:, :, : panel.shape[2]]
+    assert np.abs(panel - expected).mean() < 8  # up to the GIF palette's or the MP4 codec's rounding
+    assert np.abs(panel[0] - panel[-1]).max() > 0  # the input changes as the bodies move
+
+
+def test_observation_panel_shows_the_agents_input_at_the_video_height():
+    from envs.video import observation_panel
+
+    pixels = np.random.default_rng(0).integers(0, 256, (2, 4, 4, 6), dtype=np.uint8)  # two cameras on channels
+    panel = observation_panel(pixels, 12)
+    assert panel.shape == (2, 12, 24, 3)
+    expected = np.repeat(np.repeat(np.concatenate([pixels[..., :3], pixels[..., 3:]], axis=2), 3, 1), 3, 2)
+    np.testing.assert_array_equal(panel, expected)
+    grey = observation_panel(pixels[..., :1], 4)
+    np.testing.assert_array_equal(grey, np.repeat(pixels[..., :1], 3, -1))
+    assert observation_panel(pixels[:, :, :2, :3], 8).shape == (2, 8, 4, 3)  # the aspect ratio kept
+
+
 def test_options_are_validated():
     with pytest.raises(ValueError, match="view='stereo'"):
         envs.make("stack_pixels", view="stereo")
