@@ -44,8 +44,6 @@
 #                    frames per vectorised step
 #   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
 #   dagger_pixels32:S the dagger_pixels job at 32 updates per vectorised step (--train.updates_per_step 32)
-#   dagger_pixels_decay:S the dagger_pixels job to 2.56M env steps with its Adam rate on a cosine from 1e-3 to
-#                    1e-4 over its 158,400 updates (--agent.lr_decay_updates 158400 --train.total_steps 2560000)
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -117,8 +115,6 @@ for job in "${jobs[@]}"; do
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
-    dagger_pixels_decay) args=(--env stack_pixels --agent dagger --preset gpu --agent.lr_decay_updates 158400
-                               --train.total_steps 2560000) ;;
     *) echo "unknown job $name: $(sed -n 's/^    \([a-z0-9_]*\)) args=.*/\1/p' "$0" | paste -sd, - | sed 's/,/, /g')"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log
