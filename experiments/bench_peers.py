@@ -84,7 +84,10 @@ DIFFERENCES = (
     "bootstraps it from the true last observation, spending one env step per episode on the reset",
     "resets: Playground's Brax wrapper restarts each env from a state cached at its first reset; "
     "ours draws a fresh random initial state",
-    "evaluation: Brax also evaluates at step 0 (inside its wall clock)",
+    "evaluation: Brax also evaluates at step 0 (inside its wall clock), and it compiled its evaluation "
+    "roll-out (jit(generate_eval_unroll)) again at each of its 3 evaluations of a --smoke run (JAX_LOG_COMPILES=1, "
+    "11.2-11.8 s each on a 2-core CPU); ours compiles its evaluation once. Wall clock to the threshold includes "
+    "those compiles; train env-steps/s does not",
     "critic LayerNorm (--critic-layer-norm, off by default): Brax puts it after each activation, ours before",
     "observation normalisation (--normalize-observations, off by default): Brax's statistics are of "
     "every observation collected, ours of the batches sampled for updates",
