@@ -24,10 +24,14 @@ from envs.camera import Renderer
 _CHUNK = 32  # frames rendered per compiled call (the last chunk is padded: one compile)
 
 
+def _stack(trees):
+    """A list of equal pytrees as one pytree of numpy arrays with a leading time axis."""
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
+
+
 def _stacked_data(states):
     if isinstance(states, (list, tuple)):
-        states = [getattr(s, "data", s) for s in states]
-        return jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *states))
+        return jax.device_put(_stack([getattr(s, "data", s) for s in states]))
     return getattr(states, "data", states)  # a State's physics, or already mjx.Data
 
 
@@ -120,7 +124,6 @@ def write_video(path, env, states, fps: float | None = None, cameras=None, heigh
     fps = fps or episode_fps(env)
     frames = render_frames(env, states, cameras=cameras, height=height, width=width)
     if observations:
-        obs = states.obs if not isinstance(states, (list, tuple)) else \
-            jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *[s.obs for s in states])
+        obs = _stack([s.obs for s in states]) if isinstance(states, (list, tuple)) else states.obs
         frames = np.concatenate([frames, observation_panel(obs["pixels"], frames.shape[1])], axis=2)
     return write_frames(path, frames, fps)

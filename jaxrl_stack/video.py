@@ -43,7 +43,5 @@ def record(env, module, agent_state, run_dir, size: int = 256, seed: int = 0) ->
     from envs.video import write_video
 
     states = episode_states(env, module, agent_state, seed=seed)
-    base = getattr(env, "unwrapped", env)
-    dt = float(getattr(base, "dt", 0.05)) * int(getattr(env, "action_repeat", 1))
     pixels = isinstance(states.obs, dict) and "pixels" in states.obs  # a pixel agent: its input beside the cameras
-    return write_video(Path(run_dir) / "video.mp4", env, states, fps=1.0 / dt, height=size, observations=pixels)
+    return write_video(Path(run_dir) / "video.mp4", env, states, height=size, observations=pixels)  # real time
