@@ -12,9 +12,9 @@
 #   slac_batch_scaling: SLAC's whole update at 1, 2, 4 and 8 times the paper's batches (256 actor-critic
 #     and 32 model sequences), each in its own process of BUDGET_S / 4 (default 320 s: a process
 #     spends about 40 s compiling the update on an H100)
-#   slac_env_scaling: the stack_pixels training program at 8 and 64 envs with the updates per
-#     vectorised step held at 8 and the batches grown with the envs (so both settings sample the
-#     same sequences per env step), next to the random-action env, each within BUDGET_S / 2 (560 s)
+#   slac_env_scaling: the stack_pixels training program at 64 envs with 8 updates per vectorised step
+#     (an eighth of the preset's updates per env step), at the preset's batches and at twice them, next
+#     to the random-action env at 64 envs, in one process within BUDGET_S (300 s: two compiles)
 #   tdmpc_stack_throughput: the TD-MPC stack gpu preset's training rate at 256 envs (64 updates of 512 per
 #     vectorised step) next to fewer, larger updates (16 of 2048) and a smaller planner (256 samples,
 #     4 iterations) and training with the policy prior (no planning), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
@@ -91,11 +91,9 @@ if [ "$phase" = slac_batch_scaling ]; then
   exit 0
 fi
 if [ "$phase" = slac_env_scaling ]; then
-  limit=${3:-560}
-  for k in 1 8; do  # 8 envs x k, the same sequences sampled per env step
-    run $((limit / 2)) slac_env_scaling python3 experiments/bench_loop.py --env stack_pixels --agent slac --preset gpu \
-      --num-envs $((8 * k)) --steps 32 --agent.batch_size $((256 * k)) --agent.model_batch_size $((32 * k))
-  done
+  limit=${3:-300}
+  run "$limit" slac_env_scaling python3 experiments/bench_loop.py --env stack_pixels --agent slac --preset gpu \
+    --num-envs 64 --steps 16 --train.updates_per_step 8 --variant agent.batch_size=512,agent.model_batch_size=64
   exit 0
 fi
 if [ "$phase" = tdmpc_stack_throughput ]; then

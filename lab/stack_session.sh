@@ -39,11 +39,17 @@
 #   tdmpc_curriculum:S the tdmpc_prior job with the sac preset's curriculum instead of demonstrations
 #                    (--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)
 #   tdmpc_curriculum_norm:S the tdmpc_curriculum job with standardised observations (--agent.obs_norm true)
+#   tdmpc_curriculum_n3:S the tdmpc_curriculum job with 3-step TD targets (--agent.n_step 3), as the sac preset
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
 #                    frames per vectorised step
 #   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
 #   dagger_pixels32:S the dagger_pixels job at 32 updates per vectorised step (--train.updates_per_step 32)
+#   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
+#                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
+#                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
+#                    curriculum starts, 2.05M env steps, an evaluation of 20 episodes every 64k; its replay
+#                    keeps the last 4,000 steps of each env (256k frames, 3.2 GB)
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -111,10 +117,15 @@ for job in "${jobs[@]}"; do
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;
     tdmpc_curriculum) args=("${tdmpc_wide[@]}" "${curriculum[@]}") ;;
     tdmpc_curriculum_norm) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.obs_norm true) ;;
+    tdmpc_curriculum_n3) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.n_step 3) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
+    slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
+                    --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
+                    --agent.pretrain_steps 10000 --train.total_steps 2048000 --train.eval_every 64000
+                    --train.eval_episodes 20 "${curriculum[@]}") ;;
     *) echo "unknown job $name: $(sed -n 's/^    \([a-z0-9_]*\)) args=.*/\1/p' "$0" | paste -sd, - | sed 's/,/, /g')"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log

@@ -226,3 +226,41 @@ def test_obs_norm_makes_learning_and_planning_blind_to_the_observations_scale(ob
     else:
         assert plain.obs_stats is None and not all(same)
         assert np.abs(np.asarray(a_moved - a_plain)).max() > 1e-2
+
+
+def test_n_step_targets_sum_rewards_and_stop_at_the_episode_end():
+    # Horizon 2, n 3: sequences of 5 rows. Column 0 stays in its episode; column 1 leaves it after row 3
+    # (row 4 belongs to the next episode); column 2 ends with a terminal at row 2.
+    config = tdmpc.Config(horizon=2, n_step=3, discount=0.5)
+    reward = jnp.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [4.0, 4.0, 4.0], [8.0, 8.0, 8.0]])
+    mask = jnp.ones((5, 3)).at[4, 1].set(0.0).at[3:, 2].set(0.0)
+    terminal = jnp.zeros((5, 3)).at[2, 2].set(1.0)
+    batch = dict(obs=jnp.arange(15.0).reshape(5, 3, 1), action=jnp.zeros((5, 3, 1)), reward=reward,
+                 terminal=terminal, first=jnp.zeros((5, 3)), mask=mask)
+    assert tdmpc.sequence_length(config) == 5
+    seq = jax.device_get(tdmpc._sequences(batch, config))
+    # t = 0 sums rows 1-3 wherever they are in the episode; t = 1 sums rows 2-4.
+    np.testing.assert_allclose(seq["target_reward"], [[1 + 0.5 * 2 + 0.25 * 4, 1 + 0.5 * 2 + 0.25 * 4, 1 + 0.5 * 2],
+                                                       [2 + 0.5 * 4 + 0.25 * 8, 2 + 0.5 * 4, 2.0]])
+    # Bootstraps from the last row in the episode (row 3, 4 or 2), with no bootstrap after the terminal.
+    np.testing.assert_array_equal(seq["target_row"] + 1, [[3, 3, 2], [4, 3, 2]])
+    np.testing.assert_allclose(seq["target_discount"], [[0.125, 0.125, 0.0], [0.125, 0.25, 0.0]])
+    # The model's own losses still read the first H transitions only.
+    assert seq["next_obs"].shape == (2, 3, 1) and seq["weight"].shape == (2, 3)
+    np.testing.assert_allclose(seq["reward"], reward[1:3])
+
+
+def test_one_step_targets_are_tdmpcs_own():
+    batch = _fixed_batch(jax.random.PRNGKey(4), tdmpc.sequence_length(SMALL), SMALL.batch_size)
+    batch["terminal"] = batch["terminal"].at[2, 3].set(1.0)
+    seq = jax.device_get(tdmpc._sequences(batch, SMALL))
+    in_episode = np.asarray(batch["mask"][1:SMALL.horizon + 1]) > 0
+    np.testing.assert_array_equal(seq["target_row"], np.broadcast_to(np.arange(SMALL.horizon)[:, None], in_episode.shape))
+    np.testing.assert_allclose(seq["target_reward"][in_episode], np.asarray(batch["reward"][1:SMALL.horizon + 1])[in_episode])
+    np.testing.assert_allclose(seq["target_discount"], SMALL.discount * (1 - np.asarray(batch["terminal"][1:SMALL.horizon + 1])))
+
+
+def test_bad_n_step_is_refused_in_one_line():
+    for bad in (0, -2, True, 1.5):
+        with pytest.raises(ValueError, match=r"agent.n_step=.* valid choices: an integer >= 1"):
+            tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(n_step=bad))

@@ -6,7 +6,8 @@ d(z, a) -> z', a reward head R(z, a), twin (or more) Q heads with an EMA
 target copy, and a deterministic policy pi(z). The loss is rho^t-weighted over
 the horizon: latent consistency against the target encoder of the next
 observation, reward regression and TD value regression toward
-r + gamma * min target-Q(z', pi(z')). The policy maximises Q on detached latents.
+r + gamma * min target-Q(z', pi(z')) (or its n-step form, `n_step`). The policy
+maximises Q on detached latents.
 
 Acting plans with MPPI in latent space: Gaussian action sequences plus a few
 policy roll-outs are scored by discounted predicted rewards plus gamma^H Q at
@@ -72,6 +73,11 @@ class Config:
     """Adam learning rate of the model and of the policy."""
     discount: float = 0.99
     """Discount factor gamma."""
+    n_step: int = 1
+    """Steps of observed reward in each horizon step's TD target before bootstrapping, as sac's n_step:
+    Q(z_t, a_t) regresses onto sum_k gamma^k r_(t+k) + gamma^m min target-Q(z_(t+m), pi(z_(t+m))),
+    cut at the episode's end (m <= n_step). The replayed sequences grow to horizon + n_step rows.
+    1 is TD-MPC's one-step target."""
     rho: float = 0.5
     """Per-step weight decay rho^t of the losses along the horizon."""
     consistency_coef: float = 2.0
@@ -220,6 +226,8 @@ def init(key, spec, config: Config) -> AgentState:
                          f"{config.num_samples + _num_pi_trajs(config)}]")
     if config.horizon < 1 or config.iterations < 1:
         raise ValueError(f"agent.horizon={config.horizon} and agent.iterations={config.iterations} must be >= 1")
+    if isinstance(config.n_step, bool) or not isinstance(config.n_step, int) or config.n_step < 1:
+        raise ValueError(f"agent.n_step={config.n_step!r} is not valid; valid choices: an integer >= 1")
     world, policy = build_networks(config, spec)
     k_world, k_policy = jax.random.split(key)
     obs_shape = spec.obs["state"].shape if isinstance(spec.obs, dict) else spec.obs.shape
@@ -235,7 +243,7 @@ def init(key, spec, config: Config) -> AgentState:
 
 
 def sequence_length(config: Config) -> int:
-    return config.horizon + 1
+    return config.horizon + config.n_step
 
 
 def batch_size(config: Config) -> int:
@@ -390,24 +398,35 @@ def observe(state: AgentState, carry: ActorCarry, obs, first, action):
 
 
 def _sequences(batch, config: Config):
-    """Replay [H+1, B, ...] -> the H transitions obs[t], action[t] -> reward[t+1], obs[t+1]."""
-    obs = _flat_obs(batch["obs"])  # [H+1, B, D]
-    horizon = config.horizon
+    """Replay [H+n, B, ...] -> the H transitions obs[t], action[t] -> reward[t+1], obs[t+1] of the model's
+    losses, and each one's n-step target terms (sac.transitions on rows t..t+n): `target_reward` and
+    `target_discount` [H, B], and `target_row` [H, B], the row of obs[1:] its bootstrap reads."""
+    obs = _flat_obs(batch["obs"])  # [H+n, B, D]
+    horizon, n = config.horizon, config.n_step
     rho = config.rho ** jnp.arange(horizon, dtype=jnp.float32)
-    return dict(obs=obs[0], next_obs=obs[1:], action=batch["action"][:horizon], reward=batch["reward"][1:],
-                discount=config.discount * (1.0 - batch["terminal"][1:]),
-                weight=rho[:, None] * batch["mask"][1:])  # [H, B]
+    windows = [jax.tree.map(lambda x: x[t:t + n + 1], {k: batch[k] for k in ("reward", "terminal", "mask")})
+               for t in range(horizon)]
+    last = jnp.stack([sac.bootstrap_row(w["mask"]) for w in windows])  # m_t: [H, B]
+    powers = config.discount ** jnp.arange(n, dtype=jnp.float32)[:, None]
+    return dict(obs=obs[0], next_obs=obs[1:horizon + 1], action=batch["action"][:horizon],
+                reward=batch["reward"][1:horizon + 1], weight=rho[:, None] * batch["mask"][1:horizon + 1],  # [H, B]
+                all_next_obs=obs[1:],  # [H+n-1, B, D]
+                target_reward=jnp.stack([jnp.sum(powers * w["mask"][1:] * w["reward"][1:], 0) for w in windows]),
+                target_discount=jnp.stack([config.discount ** m.astype(jnp.float32) * (1.0 - sac.at_row(w["terminal"], m))
+                                           for w, m in zip(windows, last)]),
+                target_row=jnp.arange(horizon)[:, None] + last - 1)
 
 
 def world_loss(world_params, state: AgentState, seq, key):
     c = state.config
     world, policy = build_networks(state.config, state.spec)
     k_a, k_q = jax.random.split(key)
-    # Targets: online encoder + policy at the next observation, target Q; target encoder for consistency.
-    next_z = world.apply(state.world, seq["next_obs"], method=World.encode)
+    # Targets: online encoder + policy at the bootstrap's observation, target Q; target encoder for consistency.
+    next_z = world.apply(state.world, seq["all_next_obs"], method=World.encode)
     next_a = _noisy(policy.apply(state.policy, next_z), c.min_std, c.policy_noise_clip, k_a)
-    next_q = _min_two(world.apply(state.target, next_z, next_a, method=World.q), k_q)
-    td_target = jax.lax.stop_gradient(seq["reward"] + seq["discount"] * next_q)  # [H, B]
+    next_q = _min_two(world.apply(state.target, next_z, next_a, method=World.q), k_q)  # [H+n-1, B]
+    boot_q = jnp.take_along_axis(next_q, seq["target_row"], 0)  # [H, B]
+    td_target = jax.lax.stop_gradient(seq["target_reward"] + seq["target_discount"] * boot_q)
     z_target = jax.lax.stop_gradient(world.apply(state.target, seq["next_obs"], method=World.encode))
 
     def body(z, a):
@@ -441,7 +460,7 @@ def policy_loss(policy_params, state: AgentState, zs, weight, key):
 def update(state: AgentState, batch, key):
     c = state.config
     tx = _optimizer(c)
-    obs = _flat_obs(batch["obs"])  # [H+1, B, D]; with obs_norm its rows in the episode update the statistics
+    obs = _flat_obs(batch["obs"])  # [H+n, B, D]; with obs_norm its rows in the episode update the statistics
     stats = sac.update_stats(state.obs_stats, obs.reshape(-1, obs.shape[-1]), batch["mask"].reshape(-1))
     state = state.replace(obs_stats=stats)
     seq = _sequences(dict(batch, obs=sac.normalize(stats, obs)), c)
@@ -455,7 +474,7 @@ def update(state: AgentState, batch, key):
     # Policy on the new model; latent z_t counts while the sequence is still inside its episode.
     state = state.replace(world=world_params, world_opt=world_opt)
     rho = c.rho ** jnp.arange(c.horizon + 1, dtype=jnp.float32)
-    weight = rho[:, None] * batch["mask"]
+    weight = rho[:, None] * batch["mask"][:c.horizon + 1]
     pi_loss, pi_grads = jax.value_and_grad(policy_loss)(state.policy, state, zs, weight, k_policy)
     pi_updates, policy_opt = tx.update(pi_grads, state.policy_opt, state.policy)
     policy_params = optax.apply_updates(state.policy, pi_updates)
