@@ -98,6 +98,8 @@ def _parser():
     e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode; a pixel agent's "
                    "own input follows the cameras on the right")
     e.add_argument("--video-size", type=int, default=256)
+    e.add_argument("--video-seed", type=int, default=None,
+                   help="the episode --video records: its start is drawn from this seed (default: the run's seed)")
     _add_compile_cache(e)
     lst = sub.add_parser("list", help="list envs and agents, or one's options with defaults and docs")
     lst.add_argument("--env", default=None, help="the options of this env")
@@ -208,6 +210,9 @@ def _eval(args, rest):
         raise ConfigError(f"--episodes {args.episodes} must be >= 1")
     if args.video_size < 8:
         raise ConfigError(f"--video-size {args.video_size} must be >= 8")
+    if args.video_seed is not None and (args.video_seed < 0 or not args.video):
+        raise ConfigError(f"--video-seed {args.video_seed} must be >= 0" if args.video_seed < 0
+                          else "--video-seed picks the episode of --video; give --video too")
     run_dir = Path(args.run_dir)
     run, seeds = eval_config(run_dir, overrides, args.episodes)
     changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
@@ -253,8 +258,11 @@ def _eval(args, rest):
         from jaxrl_stack.video import record
 
         # From the task's own starts, as the evaluation: not from a training curriculum's.
-        results[0]["video"] = str(record(evaluation_env(run), runner.agent, state, run_dir, size=args.video_size,
-                                         seed=run.seed))
+        seed = run.seed if args.video_seed is None else args.video_seed
+        path, score = record(evaluation_env(run), runner.agent, state, run_dir, size=args.video_size, seed=seed)
+        results[0].update(video=str(path), video_seed=seed, video_return=score["return"])
+        if "success" in score:
+            results[0]["video_success"] = score["success"]
     if args.json:
         for folder, seed, result in zip(folders, seed_list, results):
             config = dict(run.to_json(), seed=seed)
@@ -277,7 +285,9 @@ def _eval(args, rest):
                 v = np.array([r[name] for r in results]) * scale
                 print(f"  {label} {v.mean():.2f}{' %' if scale > 1 else ''} ± {v.std():.2f}")
     if args.video:
-        print(f"  video    {results[0]['video']}")
+        r = results[0]
+        print(f"  video    {r['video']} (seed {r['video_seed']}: return {r['video_return']:.2f}"
+              + (f", {'success' if r['video_success'] else 'no success'}" if "video_success" in r else "") + ")")
     return 0
 
 

@@ -39,9 +39,15 @@ def episode_states(env, module, agent_state, seed: int = 0, explore: bool = Fals
     return states
 
 
-def record(env, module, agent_state, run_dir, size: int = 256, seed: int = 0) -> Path:
+def record(env, module, agent_state, run_dir, size: int = 256, seed: int = 0) -> tuple[Path, dict]:
+    """Writes run_dir/video.mp4 of the episode that starts from `seed`; returns its path and what the
+    episode scored: {"return": ...}, and {"success": 0 or 1} on its last state where the env reports success."""
     from envs.video import write_video
 
     states = episode_states(env, module, agent_state, seed=seed)
     pixels = isinstance(states.obs, dict) and "pixels" in states.obs  # a pixel agent: its input beside the cameras
-    return write_video(Path(run_dir) / "video.mp4", env, states, height=size, observations=pixels)  # real time
+    path = write_video(Path(run_dir) / "video.mp4", env, states, height=size, observations=pixels)  # real time
+    score = {"return": float(np.sum(np.asarray(states.reward)[1:]))}  # the rewards of the steps taken
+    if "success" in states.metrics:
+        score["success"] = float(np.asarray(states.metrics["success"])[-1])
+    return path, score

@@ -256,11 +256,15 @@ def test_the_video_of_a_pixel_agent_shows_its_input_beside_the_cameras(tmp_path)
     env = Pixels(core.wrap(_Shuffle(), episode_length=5), ("front",), 8)
     module = agents.get("random")
     agent_state = module.init(jax.random.PRNGKey(0), envs.spec(env), module.Config())
-    path = record(env, module, agent_state, tmp_path, size=16)
+    path, score = record(env, module, agent_state, tmp_path, size=16)
     frames = np.asarray(imageio.mimread(path))
     width = 16 * 4 // 3 + 16
     assert frames.shape[:2] == (6, 16) and frames.shape[2] in (width, width // 2 * 2)  # MP4 crops to even sides
-    pixels = np.asarray(episode_states(env, module, agent_state).obs["pixels"])
+    states = episode_states(env, module, agent_state)
+    pixels = np.asarray(states.obs["pixels"])
+    assert score["return"] == pytest.approx(float(np.sum(np.asarray(states.reward)[1:]))) and "success" not in score
+    other = episode_states(env, module, agent_state, seed=1)  # another seed, another start
+    assert np.abs(np.asarray(other.obs["pixels"][0]).astype(int) - pixels[0]).max() > 0
     panel = frames[:, :, 16 * 4 // 3:].astype(int)
     expected = np.repeat(np.repeat(pixels, 2, 1), 2, 2).astype(int)[:, :, : panel.shape[2]]
     assert np.abs(panel - expected).mean() < 8  # up to the GIF palette's or the MP4 codec's rounding
