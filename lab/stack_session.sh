@@ -45,6 +45,9 @@
 #                    frames per vectorised step
 #   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
 #   dagger_pixels32:S the dagger_pixels job at 32 updates per vectorised step (--train.updates_per_step 32)
+#   dagger_pixels_channels:S the dagger_pixels job with each camera at full width, the two on the channel
+#                    axis (--env.view channels; 64x64x6, replay 12.7 GB): twice the horizontal resolution
+#   dagger_pixels96:S the dagger_pixels job at 96x96 (--env.size 96; replay 14.3 GB)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
@@ -122,6 +125,8 @@ for job in "${jobs[@]}"; do
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
+    dagger_pixels_channels) args=(--env stack_pixels --agent dagger --preset gpu --env.view channels) ;;
+    dagger_pixels96) args=(--env stack_pixels --agent dagger --preset gpu --env.size 96) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
                     --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
                     --agent.pretrain_steps 10000 --train.total_steps 2048000 --train.eval_every 64000

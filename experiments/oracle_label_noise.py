@@ -1,0 +1,96 @@
+"""How much the scripted oracle's action changes when the positions it reads are off by a few millimetres.
+
+A pixel policy trained by DAgger regresses onto the oracle's action at each replayed state, but sees the
+state only through 64x64 images, where one pixel spans several millimetres of the workspace. The oracle is a
+high-gain controller (it commands GAIN of the position error per control step, clipped to [-1, 1]), so
+positions known only to within a pixel leave part of its labels unpredictable from the images. This script
+puts a number on that part: it plays the oracle with DAgger's exploration noise on the stack task, and at
+the states visited it compares the oracle's labels with those at the same states with every position read
+(the TCP and the three objects, and the differences the observation derives from them) displaced by
+Gaussian noise of each --sigmas-mm value. The squared error is summed over the five action dimensions, as
+the DAgger agent's `imitation_loss` is, so the two read on one scale.
+
+    python experiments/oracle_label_noise.py                      # triplet 1, 64 envs x 400 steps
+    python experiments/oracle_label_noise.py --sigmas-mm 1 2 4 --envs 16
+
+One JSON line per sigma: the mean summed squared error over the visited states, its part on the gripper
+(action 4) alone, and the fraction of states whose gripper command changes sign.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from envs.stack import layout as L
+from envs.stack.oracle import policy
+
+
+def visited_states(triplet: int, num_envs: int, steps: int, noise: float, seed: int):
+    """Observations [steps * num_envs, OBS_SIZE] of the oracle acting with Gaussian action noise."""
+    env = envs.make("stack", triplet=triplet, episode_steps=steps)
+
+    @jax.jit
+    def run(key):
+        k_reset, k_run = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
+
+        def body(s, k):
+            action = jax.vmap(policy)(s.obs)
+            action = jnp.clip(action + noise * jax.random.normal(k, action.shape), -1.0, 1.0)
+            return envs.batch_step(env)(s, action), (s.obs, s.metrics["success"])
+
+        last, (obs, success) = jax.lax.scan(body, state, jax.random.split(k_run, steps))
+        return obs.reshape(-1, obs.shape[-1]), last.metrics["success"].mean()
+
+    return run(jax.random.PRNGKey(seed))
+
+
+def displaced(obs, sigma: float, key):
+    """obs with the TCP's and each object's position moved by N(0, sigma^2) per axis, and the observation's
+    derived differences (red - TCP, blue - red) recomputed from the moved positions."""
+    parts = {"tcp": L.TCP, "red": slice(L.RED, L.RED + 3), "green": slice(L.GREEN, L.GREEN + 3),
+             "blue": slice(L.BLUE, L.BLUE + 3)}
+    keys = jax.random.split(key, len(parts))
+    for k, where in zip(keys, parts.values()):
+        obs = obs.at[:, where].add(sigma * jax.random.normal(k, (obs.shape[0], 3)))
+    tcp, red, blue = obs[:, L.TCP], obs[:, parts["red"]], obs[:, parts["blue"]]
+    return obs.at[:, L.RED_FROM_TCP].set(red - tcp).at[:, L.BLUE_FROM_RED].set(blue - red)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--triplet", type=int, default=1)
+    p.add_argument("--envs", type=int, default=64, help="parallel episodes")
+    p.add_argument("--steps", type=int, default=400, help="steps per episode (the task's 400)")
+    p.add_argument("--noise", type=float, default=0.1, help="std of the action noise (the DAgger agent's default)")
+    p.add_argument("--sigmas-mm", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0, 8.0])
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    if min(args.sigmas_mm) < 0 or args.envs < 1 or args.steps < 1:
+        raise SystemExit("error: --sigmas-mm must be >= 0, --envs and --steps >= 1")
+    t0 = time.perf_counter()
+    obs, success = visited_states(args.triplet, args.envs, args.steps, args.noise, args.seed)
+    labels = jax.vmap(policy)(obs)
+    label_fn = jax.jit(lambda o: jax.vmap(policy)(o))
+    for i, sigma in enumerate(args.sigmas_mm):
+        moved = label_fn(displaced(obs, sigma / 1000.0, jax.random.PRNGKey(1000 + i)))
+        err = jnp.sum((moved - labels) ** 2, -1)
+        print(json.dumps(dict(
+            triplet=args.triplet, states=int(obs.shape[0]), action_noise=args.noise, sigma_mm=sigma,
+            label_sq_error=float(err.mean()), gripper_sq_error=float(jnp.mean((moved[:, 4] - labels[:, 4]) ** 2)),
+            gripper_sign_flips=float(jnp.mean(jnp.sign(moved[:, 4]) != jnp.sign(labels[:, 4]))),
+            oracle_success_with_noise=float(success), seconds=round(time.perf_counter() - t0, 1),
+            device=jax.devices()[0].device_kind)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
