@@ -238,7 +238,7 @@ def test_n_step_targets_sum_rewards_and_stop_at_the_episode_end():
     batch = dict(obs=jnp.arange(15.0).reshape(5, 3, 1), action=jnp.zeros((5, 3, 1)), reward=reward,
                  terminal=terminal, first=jnp.zeros((5, 3)), mask=mask)
     assert tdmpc.sequence_length(config) == 5
-    seq = jax.device_get(tdmpc._sequences(batch, config))
+    seq = jax.device_get(tdmpc.sequences(batch, config))
     # t = 0 sums rows 1-3 wherever they are in the episode; t = 1 sums rows 2-4.
     np.testing.assert_allclose(seq["target_reward"], [[1 + 0.5 * 2 + 0.25 * 4, 1 + 0.5 * 2 + 0.25 * 4, 1 + 0.5 * 2],
                                                        [2 + 0.5 * 4 + 0.25 * 8, 2 + 0.5 * 4, 2.0]])
@@ -253,7 +253,7 @@ def test_n_step_targets_sum_rewards_and_stop_at_the_episode_end():
 def test_one_step_targets_are_tdmpcs_own():
     batch = _fixed_batch(jax.random.PRNGKey(4), tdmpc.sequence_length(SMALL), SMALL.batch_size)
     batch["terminal"] = batch["terminal"].at[2, 3].set(1.0)
-    seq = jax.device_get(tdmpc._sequences(batch, SMALL))
+    seq = jax.device_get(tdmpc.sequences(batch, SMALL))
     in_episode = np.asarray(batch["mask"][1:SMALL.horizon + 1]) > 0
     np.testing.assert_array_equal(seq["target_row"], np.broadcast_to(np.arange(SMALL.horizon)[:, None], in_episode.shape))
     np.testing.assert_allclose(seq["target_reward"][in_episode], np.asarray(batch["reward"][1:SMALL.horizon + 1])[in_episode])

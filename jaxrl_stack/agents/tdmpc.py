@@ -397,7 +397,7 @@ def observe(state: AgentState, carry: ActorCarry, obs, first, action):
 # ----------------------------------------------------------------------------- learning
 
 
-def _sequences(batch, config: Config):
+def sequences(batch, config: Config):
     """Replay [H+n, B, ...] -> the H transitions obs[t], action[t] -> reward[t+1], obs[t+1] of the model's
     losses, and each one's n-step target terms (sac.transitions on rows t..t+n): `target_reward` and
     `target_discount` [H, B], and `target_row` [H, B], the row of obs[1:] its bootstrap reads."""
@@ -463,7 +463,7 @@ def update(state: AgentState, batch, key):
     obs = _flat_obs(batch["obs"])  # [H+n, B, D]; with obs_norm its rows in the episode update the statistics
     stats = sac.update_stats(state.obs_stats, obs.reshape(-1, obs.shape[-1]), batch["mask"].reshape(-1))
     state = state.replace(obs_stats=stats)
-    seq = _sequences(dict(batch, obs=sac.normalize(stats, obs)), c)
+    seq = sequences(dict(batch, obs=sac.normalize(stats, obs)), c)
     k_world, k_policy = jax.random.split(key)
 
     (_, (metrics, zs)), grads = jax.value_and_grad(world_loss, has_aux=True)(state.world, state, seq, k_world)
