@@ -31,3 +31,11 @@ def test_displaced_moves_the_positions_and_recomputes_their_differences():
     # Sigma 0 leaves the positions as they are; only the differences are recomputed from them.
     np.testing.assert_array_equal(same[:, :L.RED_FROM_TCP.start], obs[:, :L.RED_FROM_TCP.start])
     assert jnp.allclose(same[:, L.RED_FROM_TCP], obs[:, L.RED:L.RED + 3] - obs[:, L.TCP], atol=1e-6)
+
+
+def test_displaced_along_one_axis_leaves_the_others():
+    obs = jax.random.normal(jax.random.PRNGKey(0), (64, L.OBS_SIZE))
+    moved = np.asarray(oracle_label_noise.displaced(obs, 0.01, jax.random.PRNGKey(1), axes="x"))
+    step = moved[:, L.RED:L.RED + 3] - np.asarray(obs)[:, L.RED:L.RED + 3]
+    assert step[:, 0].std() > 0.005
+    np.testing.assert_allclose(step[:, 1:], 0.0, atol=1e-6)
