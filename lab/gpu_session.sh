@@ -14,7 +14,8 @@
 #     spends about 40 s compiling the update on an H100)
 #   slac_env_scaling: the stack_pixels training program at 64 envs with 8 updates per vectorised step
 #     (an eighth of the preset's updates per env step), at the preset's batches and at twice them, next
-#     to the random-action env at 64 envs, in one process within BUDGET_S (300 s: two compiles)
+#     to the random-action env at 64 envs, in one process within BUDGET_S (450 s: on an H100 the first
+#     setting alone, its compile 108 s, took most of 300 s)
 #   tdmpc_stack_throughput: the TD-MPC stack gpu preset's training rate at 256 envs (64 updates of 512 per
 #     vectorised step) next to fewer, larger updates (16 of 2048) and a smaller planner (256 samples,
 #     4 iterations) and training with the policy prior (no planning), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
@@ -91,7 +92,7 @@ if [ "$phase" = slac_batch_scaling ]; then
   exit 0
 fi
 if [ "$phase" = slac_env_scaling ]; then
-  limit=${3:-300}
+  limit=${3:-450}
   run "$limit" slac_env_scaling python3 experiments/bench_loop.py --env stack_pixels --agent slac --preset gpu \
     --num-envs 64 --steps 16 --train.updates_per_step 8 --variant agent.batch_size=512,agent.model_batch_size=64
   exit 0
