@@ -14,8 +14,8 @@
 #     spends about 40 s compiling the update on an H100)
 #   slac_env_scaling: the stack_pixels training program at 64 envs with 8 updates per vectorised step
 #     (an eighth of the preset's updates per env step), at the preset's batches and at twice them, next
-#     to the random-action env at 64 envs, in one process within BUDGET_S (450 s: on an H100 the first
-#     setting alone, its compile 108 s, took most of 300 s)
+#     to the random-action env at 64 envs, in one process within BUDGET_S (450 s: on an H100, 300 s
+#     ended before the second setting, the first having spent 108 s on its first chunk)
 #   tdmpc_stack_throughput: the TD-MPC stack gpu preset's training rate at 256 envs (64 updates of 512 per
 #     vectorised step) next to fewer, larger updates (16 of 2048) and a smaller planner (256 samples,
 #     4 iterations) and training with the policy prior (no planning), and at 1024 envs with 16 updates of 2048, within BUDGET_S (400 s)
