@@ -40,8 +40,9 @@ from envs.stack import layout as L
 from envs.stack.oracle import policy
 
 
-def visited_states(triplet: int, num_envs: int, steps: int, noise: float, seed: int):
-    """Observations [steps * num_envs, OBS_SIZE] of the oracle acting with Gaussian action noise."""
+def episodes(triplet: int, num_envs: int, steps: int, act, seed: int):
+    """Plays num_envs episodes of `steps` steps, each action act(obs [N, OBS_SIZE], key) -> [N, 5]; returns the
+    observations acted on [steps * num_envs, OBS_SIZE] and the success rate on the last step."""
     env = envs.make("stack", triplet=triplet, episode_steps=steps)
 
     @jax.jit
@@ -50,14 +51,21 @@ def visited_states(triplet: int, num_envs: int, steps: int, noise: float, seed: 
         state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
 
         def body(s, k):
-            action = jax.vmap(policy)(s.obs)
-            action = jnp.clip(action + noise * jax.random.normal(k, action.shape), -1.0, 1.0)
-            return envs.batch_step(env)(s, action), (s.obs, s.metrics["success"])
+            return envs.batch_step(env)(s, act(s.obs, k)), s.obs
 
-        last, (obs, success) = jax.lax.scan(body, state, jax.random.split(k_run, steps))
+        last, obs = jax.lax.scan(body, state, jax.random.split(k_run, steps))
         return obs.reshape(-1, obs.shape[-1]), last.metrics["success"].mean()
 
     return run(jax.random.PRNGKey(seed))
+
+
+def visited_states(triplet: int, num_envs: int, steps: int, noise: float, seed: int):
+    """Observations [steps * num_envs, OBS_SIZE] of the oracle acting with Gaussian action noise, and its success."""
+    def act(obs, key):
+        action = jax.vmap(policy)(obs)
+        return jnp.clip(action + noise * jax.random.normal(key, action.shape), -1.0, 1.0)
+
+    return episodes(triplet, num_envs, steps, act, seed)
 
 
 def displaced(obs, sigma: float, key, axes: str = "xyz"):
@@ -77,22 +85,11 @@ def displaced(obs, sigma: float, key, axes: str = "xyz"):
 def play(triplet: int, num_envs: int, steps: int, sigma: float, draws: int, seed: int, axes: str = "xyz"):
     """Success on the last step of episodes in which the oracle acts on positions displaced by sigma,
     once (draws=1) or as the mean action over `draws` displacements."""
-    env = envs.make("stack", triplet=triplet, episode_steps=steps)
+    def act(obs, key):
+        return jnp.mean(jnp.stack([jax.vmap(policy)(displaced(obs, sigma, k, axes))
+                                   for k in jax.random.split(key, draws)]), 0)
 
-    @jax.jit
-    def run(key):
-        k_reset, k_run = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
-
-        def body(s, k):
-            keys = jax.random.split(k, draws)
-            action = jnp.mean(jnp.stack([jax.vmap(policy)(displaced(s.obs, sigma, kk, axes)) for kk in keys]), 0)
-            return envs.batch_step(env)(s, action), None
-
-        last, _ = jax.lax.scan(body, state, jax.random.split(k_run, steps))
-        return last.metrics["success"].mean()
-
-    return float(run(jax.random.PRNGKey(seed)))
+    return float(episodes(triplet, num_envs, steps, act, seed)[1])
 
 
 def main():
