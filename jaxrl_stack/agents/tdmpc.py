@@ -399,22 +399,20 @@ def observe(state: AgentState, carry: ActorCarry, obs, first, action):
 
 def sequences(batch, config: Config):
     """Replay [H+n, B, ...] -> the H transitions obs[t], action[t] -> reward[t+1], obs[t+1] of the model's
-    losses, and each one's n-step target terms (sac.transitions on rows t..t+n): `target_reward` and
-    `target_discount` [H, B], and `target_row` [H, B], the row of obs[1:] its bootstrap reads."""
+    losses, and each one's n-step target terms, sac.transitions on rows t..t+n: `target_reward` and
+    `target_discount` [H, B], and `target_row` [H, B], the row of `all_next_obs` (obs[1:]) its bootstrap
+    reads."""
     obs = _flat_obs(batch["obs"])  # [H+n, B, D]
     horizon, n = config.horizon, config.n_step
     rho = config.rho ** jnp.arange(horizon, dtype=jnp.float32)
-    windows = [jax.tree.map(lambda x: x[t:t + n + 1], {k: batch[k] for k in ("reward", "terminal", "mask")})
-               for t in range(horizon)]
-    last = jnp.stack([sac.bootstrap_row(w["mask"]) for w in windows])  # m_t: [H, B]
-    powers = config.discount ** jnp.arange(n, dtype=jnp.float32)[:, None]
-    return dict(obs=obs[0], next_obs=obs[1:horizon + 1], action=batch["action"][:horizon],
+    rows = dict(batch, obs=obs)
+    windows = [jax.tree.map(lambda x: x[t:t + n + 1], rows) for t in range(horizon)]
+    targets = [sac.transitions(w, config.discount) for w in windows]
+    return dict(obs=obs[0], next_obs=obs[1:horizon + 1], all_next_obs=obs[1:], action=batch["action"][:horizon],
                 reward=batch["reward"][1:horizon + 1], weight=rho[:, None] * batch["mask"][1:horizon + 1],  # [H, B]
-                all_next_obs=obs[1:],  # [H+n-1, B, D]
-                target_reward=jnp.stack([jnp.sum(powers * w["mask"][1:] * w["reward"][1:], 0) for w in windows]),
-                target_discount=jnp.stack([config.discount ** m.astype(jnp.float32) * (1.0 - sac.at_row(w["terminal"], m))
-                                           for w, m in zip(windows, last)]),
-                target_row=jnp.arange(horizon)[:, None] + last - 1)
+                target_reward=jnp.stack([tr["reward"] for tr in targets]),
+                target_discount=jnp.stack([tr["discount"] for tr in targets]),
+                target_row=jnp.stack([t + sac.bootstrap_row(w["mask"]) - 1 for t, w in enumerate(windows)]))
 
 
 def world_loss(world_params, state: AgentState, seq, key):
