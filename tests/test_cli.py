@@ -53,6 +53,8 @@ def no_compile(monkeypatch):
     (["eval", "--run-dir", "runs/none", "--video", "--video-seed", "-1"], r"--video-seed -1 must be >= 0"),
     (["eval", "--run-dir", "runs/none", "--video-seed", "3"], r"--video-seed picks the episode of --video; give --video"),
     (["train", "--env", "toy_point", "--train.demo_envs", "1"], r"train.demo_envs=1 needs the env's scripted oracle"),
+    (["train", "--env", "stack", "--agent", "dagger", "--agent.teacher", "runs/none"],
+     r"agent.teacher='runs/none' is not valid: no run folder runs/none.*valid choices: oracle, or the folder of a sac run"),
     (["list", "--agent", "ppo"], r"unknown agent 'ppo'; valid agents: "),
     (["list", "--env", "nope"], r"unknown env 'nope'; valid envs: "),
 ])

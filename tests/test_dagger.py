@@ -180,3 +180,67 @@ def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_pat
     assert 0.0 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["return_mean"])
     assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "6"]) == 2
     assert "env.triplet" in capsys.readouterr().err
+
+
+def _sac_teacher(folder, seed=3):
+    """A sac run folder on the stack env (config.json and checkpoint/) holding a freshly built agent with
+    running statistics away from their start, as `load_teacher` reads one."""
+    import json
+
+    from jaxrl_stack import checkpoint
+    from jaxrl_stack.agents import sac
+
+    run = resolve("stack", "sac", 0, {"agent.hidden": "16,16", "agent.critic_hidden": "16,16"}, profile=None)
+    spec = envs.spec(envs.make("stack"))
+    state = sac.init(jax.random.PRNGKey(seed), spec, run.agent_config)
+    shifted = envs.make("stack", held=0.5).reset
+    obs = jax.vmap(shifted)(jax.random.split(jax.random.PRNGKey(9), 16)).obs
+    state = state.replace(obs_stats=sac.update_stats(state.obs_stats, obs, jnp.ones(16)))
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps(run.to_json()))
+    checkpoint.save(folder / "checkpoint", state)
+    return state
+
+
+def test_a_sac_teacher_labels_the_states_with_its_deterministic_action(tmp_path, stack_states):
+    # The teacher's labels are the saved sac agent's deterministic actions (its own standardisation included),
+    # not the oracle's, and the imitation loss is measured against them, on pixels as on the state.
+    from jaxrl_stack.agents import sac
+
+    teacher = _sac_teacher(tmp_path / "sac")
+    expected = sac.act(teacher, (), stack_states, None, None, False)[0]
+    cfg = dataclasses.replace(PIXEL_CFG, teacher=str(tmp_path / "sac"), noise=0.0)
+    state = jax.jit(lambda k: dagger.init(k, PIXEL_SPEC, cfg))(jax.random.PRNGKey(0))
+    assert state.teacher.critic is None and state.teacher.actor_opt is None  # acting needs the actor only
+    got = jax.jit(dagger.labels)(state, stack_states)
+    np.testing.assert_allclose(got, expected, atol=1e-5)
+    assert not np.allclose(got, jax.vmap(oracle_policy)(stack_states), atol=0.1)
+    pixels = jax.random.randint(jax.random.PRNGKey(1), (8, SIZE, SIZE, 3), 0, 256).astype(jnp.uint8)
+    batch = {"obs": {"pixels": pixels[None], "state": stack_states[None, :8]}, "mask": jnp.ones((1, 8))}
+    action = jnp.tanh(dagger.network(cfg, PIXEL_SPEC).apply(
+        state.policy, dagger.policy_input(state, {"pixels": pixels}, jax.random.PRNGKey(7))))
+    _, metrics = update(state, batch, jax.random.PRNGKey(7))
+    want = np.mean(np.sum((np.asarray(action) - np.asarray(expected[:8])) ** 2, -1))
+    np.testing.assert_allclose(metrics["imitation_loss"], want, rtol=1e-4)
+
+
+def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):
+    import json
+
+    def refused(folder):
+        with pytest.raises(ConfigError) as e:
+            resolve("stack", "dagger", 0, {"agent.teacher": str(folder)}, profile=None)
+        message = str(e.value)
+        assert "\n" not in message and "agent.teacher=" in message and "valid choices: oracle" in message
+        return message
+
+    assert "no run folder" in refused(tmp_path / "missing")
+    _sac_teacher(tmp_path / "sac")
+    other = tmp_path / "dagger"
+    other.mkdir()
+    (other / "config.json").write_text(json.dumps(resolve("stack", "dagger", 0, {}, profile=None).to_json()))
+    assert "holds a dagger run on stack" in refused(other)
+    (tmp_path / "bare").mkdir()
+    (tmp_path / "bare" / "config.json").write_text((tmp_path / "sac" / "config.json").read_text())
+    assert "no checkpoint/" in refused(tmp_path / "bare")
+    assert resolve("stack", "dagger", 0, {"agent.teacher": str(tmp_path / "sac")}, profile=None).agent == "dagger"

@@ -1,19 +1,27 @@
-"""DAgger from the scripted oracle: a policy on the cameras (or on the state) that imitates the stacking
-oracle on the states it visits itself.
+"""DAgger from the scripted oracle or a trained state agent: a policy on the cameras (or on the state) that
+imitates a teacher on the stack env's state, at the states it visits itself.
 
 What sees what, for an observation {"pixels": uint8 [H, W, C], "state": float32 [D]} (stack_pixels with
 env.include_state=true), or a flat state observation (stack):
 
     policy (acting, evaluation,   obs["pixels"] only, through networks.ConvEncoder (SLAC's encoder) and
     its training input)           an MLP; on the stack env, the state through the MLP alone
-    teacher (training labels)     obs["state"]: envs.stack.oracle.policy, the scripted oracle, a pure
-                                  function of the state that stacks every triplet
+    teacher (training labels)     obs["state"]: with `teacher` "oracle", envs.stack.oracle.policy, the
+                                  scripted oracle, a pure function of the state that stacks every triplet;
+                                  with `teacher` a run folder, the deterministic action tanh(mean) of the
+                                  sac agent saved there (trained on the stack env's state)
+
+A trained teacher is the distillation route of an asymmetric setup: RL on the state, then a policy on the
+cameras that regresses onto it. Its labels are a smooth function of the state, where the oracle's switch
+between phases at thresholds, which a regression blurs at every boundary. The teacher's parameters are
+loaded when the agent is built and travel in its state (and its checkpoint) as constants, so its folder
+must still be there when a checkpoint is restored for `eval`.
 
 Ross, Gordon and Bagnell 2011 ("A Reduction of Imitation Learning and Structured Prediction to No-Regret
 Online Learning"): the policy acts, every visited state goes to the replay, and each update regresses the
-policy's action tanh(mu(x)) onto the oracle's action at the same states (mean squared error over the
-five action dimensions). The oracle is closed-loop and stateless, so it labels any state, including
-the learner's mistakes; that is what lets the learner recover from them, where cloning the oracle's own
+policy's action tanh(mu(x)) onto the teacher's action at the same states (mean squared error over the
+five action dimensions). Both teachers are closed-loop and stateless, so they label any state, including
+the learner's mistakes; that is what lets the learner recover from them, where cloning the teacher's own
 trajectories alone would not. The loop's `train.demo_envs` lets the first envs act with the oracle, the
 mixture (beta) of the original algorithm. In updates, the images are shifted at random by up to `shift`
 pixels (DrQ's augmentation), as in sac_asym.
@@ -35,11 +43,14 @@ maths lives with that env (envs/stack/oracle.py), as for the `oracle` agent.
 from __future__ import annotations
 
 import dataclasses
+import functools
+from pathlib import Path
 from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -79,7 +90,15 @@ class Config:
     """Act with a moving average of the parameters, avg <- decay * avg + (1 - decay) * new after each
     update; 0: act with the trained parameters themselves."""
 
+    teacher: str = "oracle"
+    """Who labels the states: "oracle" (the scripted stacking oracle), or the folder of a `sac` run on the
+    stack env (config.json and checkpoint/; a sweep's seed_N folder works), whose deterministic action is
+    the label. The loop's train.demo_envs act with the oracle either way."""
+
     def __post_init__(self):
+        if not isinstance(self.teacher, str) or not self.teacher:
+            raise ValueError(f"agent.teacher={self.teacher!r} is not valid; valid choices: oracle, or the "
+                             "folder of a sac run on the stack env")
         if self.conv_dtype not in CONV_DTYPES:
             raise ValueError(f"agent.conv_dtype={self.conv_dtype!r} is not valid; valid: {', '.join(CONV_DTYPES)}")
         if isinstance(self.shift, bool) or not isinstance(self.shift, int) or self.shift < 0:
@@ -104,6 +123,7 @@ class AgentState:
     step: jax.Array
     obs_stats: Any  # sac's running statistics on a state observation with obs_norm, else None
     average: Any  # the moving average of `policy` that acts, with ema_decay > 0, else None
+    teacher: Any  # the sac teacher's state (actor and observation statistics only) with a teacher folder, else None
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
@@ -142,6 +162,50 @@ def policy_input(state: AgentState, obs, key=None):
     return sac.normalize(state.obs_stats, sac.state_obs(obs))
 
 
+def teacher_spec(spec):
+    """The spec of a state agent on the stack env that matches this env's state and actions."""
+    return dataclasses.replace(spec, obs=spec.obs["state"]) if isinstance(spec.obs, dict) else spec
+
+
+@functools.lru_cache(maxsize=8)
+def _load_teacher(folder: str, spec):
+    from jaxrl_stack import checkpoint
+    from jaxrl_stack.config import ConfigError, load_run_config
+
+    invalid = f"agent.teacher={folder!r} is not valid"
+    try:
+        run = load_run_config(folder)
+    except ConfigError as e:
+        reason = str(e).split("; ")[0]  # what is wrong with the folder, without load_run_config's advice
+        raise ValueError(f"{invalid}: {reason}; valid choices: oracle, or the folder of a sac run on the stack env") from None
+    if run.agent != "sac" or run.env != "stack":
+        raise ValueError(f"{invalid}: it holds a {run.agent} run on {run.env}; valid choices: oracle, or the "
+                         "folder of a sac run on the stack env")
+    path = Path(folder) / "checkpoint"
+    if not path.is_dir():
+        raise ValueError(f"{invalid}: no checkpoint/ in it (train with train.checkpoint true); valid choices: "
+                         "oracle, or the folder of a sac run on the stack env")
+    with jax.ensure_compile_time_eval():  # concrete arrays, also when init is traced
+        template = sac.init(jax.random.PRNGKey(0), spec, run.agent_config)
+        restored = checkpoint.restore(path, template)
+    # Acting reads the actor and the observation statistics only.
+    return jax.tree.map(np.asarray, restored.replace(critic=None, target_critic=None, actor_opt=None,
+                                                     critic_opt=None, alpha_opt=None))
+
+
+def load_teacher(folder: str, spec):
+    """The sac agent state saved in `folder`, for a stack env of `spec`: a one-line ValueError for a folder
+    that holds no such agent."""
+    return _load_teacher(str(folder), teacher_spec(spec))
+
+
+def labels(state: AgentState, states):
+    """The teacher's actions at a batch of stack states [B, D]."""
+    if state.teacher is None:
+        return jax.vmap(oracle_policy)(states)
+    return sac.act(state.teacher, (), states, None, None, False)[0]
+
+
 def init(key, spec, config: Config) -> AgentState:
     state_spec = spec.obs.get("state") if isinstance(spec.obs, dict) else spec.obs
     size = state_spec.shape[-1] if state_spec is not None else None
@@ -156,9 +220,11 @@ def init(key, spec, config: Config) -> AgentState:
     else:
         example = jnp.zeros((1, size))
         stats = sac.init_stats(config, size)
+    teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec)
     params = net.init(key, example)
     return AgentState(policy=params, opt=optimizer(config).init(params), step=jnp.zeros((), jnp.int32),
-                      obs_stats=stats, average=params if config.ema_decay > 0 else None, config=config, spec=spec)
+                      obs_stats=stats, average=params if config.ema_decay > 0 else None, teacher=teacher,
+                      config=config, spec=spec)
 
 
 def acting_params(state: AgentState):
@@ -175,7 +241,7 @@ def act(state: AgentState, carry, obs, first, key, explore: bool):
 
 
 def loss(params, state: AgentState, inputs, labels, weight):
-    """Weighted mean over the batch of the squared error between tanh(policy) and the oracle's actions."""
+    """Weighted mean over the batch of the squared error between tanh(policy) and the teacher's actions."""
     action = jnp.tanh(network(state.config, state.spec).apply(params, inputs))
     err = jnp.sum((action - labels) ** 2, -1)
     return jnp.sum(weight * err) / jnp.maximum(jnp.sum(weight), 1.0), action
@@ -187,13 +253,13 @@ def update(state: AgentState, batch, key):
     obs = jax.tree.map(lambda x: x[0], batch["obs"])
     weight = batch["mask"][0]
     states = sac.state_obs(obs)
-    labels = jax.vmap(oracle_policy)(states)
+    targets = labels(state, states)
     if not state.spec.has_pixels:
         state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
     inputs = policy_input(state, obs, key if state.spec.has_pixels else None)
-    (value, action), grads = jax.value_and_grad(loss, has_aux=True)(state.policy, state, inputs, labels, weight)
+    (value, action), grads = jax.value_and_grad(loss, has_aux=True)(state.policy, state, inputs, targets, weight)
     updates, opt = optimizer(cfg).update(grads, state.opt, state.policy)
-    agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(labels[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
+    agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(targets[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
     policy = optax.apply_updates(state.policy, updates)
     average = None if state.average is None else optax.incremental_update(policy, state.average, 1 - cfg.ema_decay)
     state = state.replace(policy=policy, average=average, opt=opt, step=state.step + 1)
