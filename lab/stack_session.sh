@@ -47,12 +47,17 @@
 #   dagger_pixels32:S the dagger_pixels job at 32 updates per vectorised step (--train.updates_per_step 32)
 #   dagger_pixels_channels:S the dagger_pixels job with each camera at full width, the two on the channel
 #                    axis (--env.view channels; 64x64x6, replay 12.7 GB): twice the horizontal resolution
-#   dagger_pixels96:S the dagger_pixels job at 96x96 (--env.size 96; replay 14.3 GB)
+#   dagger_sac:S     the dagger job (policy on the state) labelled by the sac agent of runs/stack/sac-s0
+#                    (--agent.teacher runs/stack/sac-s0; run sac:0 first, in this call or an earlier one
+#                    on the same machine)
+#   dagger_pixels_sac:S the dagger_pixels job labelled by that sac agent (--agent.teacher runs/stack/sac-s0)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
 #                    curriculum starts, 2.05M env steps, an evaluation of 20 episodes every 64k; its replay
 #                    keeps the last 4,000 steps of each env (256k frames, 3.2 GB)
+#   slac:S           the SLAC gpu preset on the two cameras (--env stack_pixels --agent slac --preset gpu:
+#                    128 envs, 8 updates per vectorised step, the rest as slac_n64)
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -126,7 +131,9 @@ for job in "${jobs[@]}"; do
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
     dagger_pixels_channels) args=(--env stack_pixels --agent dagger --preset gpu --env.view channels) ;;
-    dagger_pixels96) args=(--env stack_pixels --agent dagger --preset gpu --env.size 96) ;;
+    dagger_sac) args=(--env stack --agent dagger --preset gpu --agent.teacher runs/stack/sac-s0) ;;
+    dagger_pixels_sac) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher runs/stack/sac-s0) ;;
+    slac) args=(--env stack_pixels --agent slac --preset gpu) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
                     --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
                     --agent.pretrain_steps 10000 --train.total_steps 2048000 --train.eval_every 64000

@@ -70,15 +70,16 @@ def test_shipped_presets_name_only_real_options():
 
 
 @pytest.mark.parametrize("agent, env, saved", [
-    ("sac", "stack", "sac_const_gpu_preset_s0x3_config.json"),
-    ("dagger", "stack_pixels", "dagger_pixels_gpu_preset_s0_config.json"),
+    ("sac", "stack", "stack_learning/sac_const_gpu_preset_s0x3_config.json"),
+    ("dagger", "stack_pixels", "stack_learning/dagger_pixels_gpu_preset_s0_config.json"),
+    ("slac", "stack_pixels", "slac_stack_pixels/n128_u8_s0_config.json"),
 ])
 def test_stacking_gpu_presets_are_the_measured_configurations(agent, env, saved, tmp_path):
     """`make train ENV=... AGENT=... PRESET=gpu` resolves to the configuration of the GPU runs that
     docs/results/stacking.md reports for it (their saved config.json, seed apart), so a preset cannot
     change without its runs being measured again. The saved file is read as a run folder's is: an
     option added since then has its default there, which must also be the preset's."""
-    text = (ROOT / "experiments/results/stack_learning" / saved).read_text()
+    text = (ROOT / "experiments/results" / saved).read_text()
     (tmp_path / "config.json").write_text(text)
     run = json.loads(text)
     measured = json.loads(json.dumps(config.load_run_config(tmp_path).to_json()))
