@@ -49,8 +49,8 @@
 #                    axis (--env.view channels; 64x64x6, replay 12.7 GB): twice the horizontal resolution
 #   dagger_sac:S     the dagger job (policy on the state) labelled by the sac agent of runs/stack/sac-s0
 #                    (--agent.teacher runs/stack/sac-s0; run sac:0 first, in this call or an earlier one
-#                    on the same machine)
-#   dagger_pixels_sac:S the dagger_pixels job labelled by that sac agent (--agent.teacher runs/stack/sac-s0)
+#                    on the same machine; TEACHER=FOLDER names another, e.g. runs/stack/sac_no_ln-s0)
+#   dagger_pixels_sac:S the dagger_pixels job labelled by that sac agent (--agent.teacher, as dagger_sac)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
@@ -92,6 +92,7 @@ tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --
 curriculum=(--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)  # the sac preset's starts
 sac=(--env stack --agent sac --preset gpu)  # the sac job
 sac0=("${sac[@]}" --agent.constant_obs_std 0)  # the sac preset before it held features
+teacher=${TEACHER:-$runs/sac-s0}  # the sac run folder that labels the dagger_*sac jobs' states
 tops=()  # the run folders (one per job, a sweep's holding its seeds'), evaluated and brought back
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:} count=0
@@ -131,8 +132,8 @@ for job in "${jobs[@]}"; do
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
     dagger_pixels_channels) args=(--env stack_pixels --agent dagger --preset gpu --env.view channels) ;;
-    dagger_sac) args=(--env stack --agent dagger --preset gpu --agent.teacher runs/stack/sac-s0) ;;
-    dagger_pixels_sac) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher runs/stack/sac-s0) ;;
+    dagger_sac) args=(--env stack --agent dagger --preset gpu --agent.teacher "$teacher") ;;
+    dagger_pixels_sac) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher") ;;
     slac) args=(--env stack_pixels --agent slac --preset gpu) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
                     --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
