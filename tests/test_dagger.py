@@ -182,9 +182,9 @@ def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_pat
     assert "env.triplet" in capsys.readouterr().err
 
 
-def _sac_teacher(folder, seed=3):
-    """A sac run folder on the stack env (config.json and checkpoint/) holding a freshly built agent with
-    running statistics away from their start, as `load_teacher` reads one."""
+def _sac_teacher(folder, obs=None, seed=3):
+    """A sac run folder on the stack env (config.json and checkpoint/) holding a freshly built agent, its
+    running statistics moved by `obs` when given, as `load_teacher` reads one."""
     import json
 
     from jaxrl_stack import checkpoint
@@ -193,9 +193,8 @@ def _sac_teacher(folder, seed=3):
     run = resolve("stack", "sac", 0, {"agent.hidden": "16,16", "agent.critic_hidden": "16,16"}, profile=None)
     spec = envs.spec(envs.make("stack"))
     state = sac.init(jax.random.PRNGKey(seed), spec, run.agent_config)
-    shifted = envs.make("stack", held=0.5).reset
-    obs = jax.vmap(shifted)(jax.random.split(jax.random.PRNGKey(9), 16)).obs
-    state = state.replace(obs_stats=sac.update_stats(state.obs_stats, obs, jnp.ones(16)))
+    if obs is not None:
+        state = state.replace(obs_stats=sac.update_stats(state.obs_stats, obs, jnp.ones(len(obs))))
     folder.mkdir()
     (folder / "config.json").write_text(json.dumps(run.to_json()))
     checkpoint.save(folder / "checkpoint", state)
@@ -207,7 +206,7 @@ def test_a_sac_teacher_labels_the_states_with_its_deterministic_action(tmp_path,
     # not the oracle's, and the imitation loss is measured against them, on pixels as on the state.
     from jaxrl_stack.agents import sac
 
-    teacher = _sac_teacher(tmp_path / "sac")
+    teacher = _sac_teacher(tmp_path / "sac", stack_states[::2] * 1.5 + 0.1)
     expected = sac.act(teacher, (), stack_states, None, None, False)[0]
     cfg = dataclasses.replace(PIXEL_CFG, teacher=str(tmp_path / "sac"), noise=0.0)
     state = jax.jit(lambda k: dagger.init(k, PIXEL_SPEC, cfg))(jax.random.PRNGKey(0))
