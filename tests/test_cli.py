@@ -50,6 +50,8 @@ def no_compile(monkeypatch):
     (["train", "--env", "toy_point", "--agent", "tdmpc", "--agent.num_q", "1"], r"agent.num_q=1 must be >= 2"),
     (["train", "--env", "toy_point", "--agent", "tdmpc", "--agent.n_step", "0"],
      r"agent.n_step=0 is not valid; valid choices: an integer >= 1"),
+    (["train", "--env", "stack_pixels", "--agent", "slac", "--agent.n_step", "9"],
+     r"agent.n_step=9 is not valid; valid choices: an integer from 1 to agent.history_length \(8\)"),
     (["eval", "--run-dir", "runs/none", "--video", "--video-seed", "-1"], r"--video-seed -1 must be >= 0"),
     (["eval", "--run-dir", "runs/none", "--video-seed", "3"], r"--video-seed picks the episode of --video; give --video"),
     (["train", "--env", "toy_point", "--train.demo_envs", "1"], r"train.demo_envs=1 needs the env's scripted oracle"),

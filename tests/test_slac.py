@@ -330,12 +330,51 @@ def test_actor_critic_transition_is_the_last_of_the_sequence(state, batch):
     tr = slac.actor_critic_inputs(state, stamped, jax.random.PRNGKey(4))
     np.testing.assert_allclose(tr["action"], h - 1)
     np.testing.assert_allclose(tr["reward"], (100 + h) * CFG.reward_scale)
-    np.testing.assert_allclose(tr["discount"], 1 - h / 100, rtol=1e-6)
+    np.testing.assert_allclose(tr["discount"], CFG.gamma * (1 - h / 100), rtol=1e-6)
+    np.testing.assert_array_equal(tr["critic_z"], tr["z"])  # with n_step 1 the critics' step is the actor's
     np.testing.assert_allclose(tr["weight"], 1 - h / 200, rtol=1e-6)
     feats = h * CFG.feature_size
     acts = np.arange(h - 1, dtype=np.float32).repeat(ACTIONS)
     np.testing.assert_allclose(tr["x"][:, feats:], np.broadcast_to(acts, (b, acts.size)))
     np.testing.assert_allclose(tr["next_x"][:, feats:], np.broadcast_to(acts + 1, (b, acts.size)))
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_n_step_critic_targets_sum_the_last_n_rewards_and_skip_episode_starts(state, batch, n):
+    """With action_t = t, reward_t = 100 + t and terminal_t = t / 100: the critics' transition starts at row
+    H - n with its action, sums rewards H - n + 1 .. H with gamma^k and discounts by gamma^n (1 - terminal_H);
+    the actor's inputs are those of n_step 1; a sequence with an episode start in rows H - n + 1 .. H has
+    weight 0, and one whose start is at row H - n keeps its weight."""
+    h, length, g = CFG.history_length, slac.sequence_length(CFG), CFG.gamma
+    t = jnp.arange(length, dtype=jnp.float32)[:, None]
+    b = batch["reward"].shape[1]
+    stamped = dict(batch, action=jnp.broadcast_to(t[..., None], batch["action"].shape),
+                   reward=jnp.broadcast_to(100 + t, (length, b)), terminal=jnp.broadcast_to(t / 100, (length, b)))
+    one = slac.actor_critic_inputs(state, stamped, jax.random.PRNGKey(4))
+    state_n = state.replace(config=dataclasses.replace(CFG, n_step=n, cross_episodes=True))
+    tr = slac.actor_critic_inputs(state_n, stamped, jax.random.PRNGKey(4))
+    np.testing.assert_allclose(tr["action"], h - n)
+    want = sum(g ** k * (100 + h - n + 1 + k) for k in range(n)) * CFG.reward_scale
+    np.testing.assert_allclose(tr["reward"], want, rtol=1e-6)
+    np.testing.assert_allclose(tr["discount"], g ** n * (1 - h / 100), rtol=1e-6)
+    for key in ("z", "next_z", "x", "next_x"):
+        np.testing.assert_array_equal(tr[key], one[key])
+    model, _, _ = slac.build_networks(CFG, SPEC)  # the posterior sample at row h - n
+    feats = model.apply(state.model, slac.model_images(stamped["obs"]["pixels"], SPEC), method=slac.LatentModel.encode)
+    z1, z2, _, _ = slac.posterior(model, state.model, feats, stamped["action"], jax.random.PRNGKey(4),
+                                  slac.filter_starts(state_n.config, stamped["first"]))
+    np.testing.assert_allclose(tr["critic_z"], jnp.concatenate([z1, z2], -1)[h - n], atol=1e-6)
+    assert not np.allclose(tr["critic_z"], tr["z"])
+    starts = [0, h - n, h - n + 1, h, 0, h][:b]
+    tr = slac.actor_critic_inputs(state_n, _with_starts(stamped, starts), jax.random.PRNGKey(4))
+    expected = [1.0 if s == 0 or s <= h - n else 0.0 for s in starts]
+    np.testing.assert_array_equal(np.asarray(tr["weight"]), expected)
+
+
+def test_n_step_outside_1_to_history_length_is_a_one_line_error():
+    for bad in (0, CFG.history_length + 1):
+        with pytest.raises(ValueError, match=rf"agent.n_step={bad} is not valid; valid choices: an integer from 1"):
+            dataclasses.replace(CFG, n_step=bad)
 
 
 def _with_starts(batch, starts):

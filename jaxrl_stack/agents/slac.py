@@ -110,6 +110,11 @@ class Config:
     """Let replay sequences run on into the next episode, as the official replay does (see the
     module docstring). False (the default) keeps each inside one episode, so the first
     history_length - 1 steps of an episode are never an actor-critic transition."""
+    n_step: int = 1
+    """Rewards summed in the critics' TD target (1, the paper's, to history_length): the critics learn
+    Q(z_{H-n}, a_{H-n}) against sum_k gamma^k r + gamma^n V(z_H) along the sequence's last n steps; a
+    sequence with an episode start inside those steps is left out of the critics' loss. The actor is
+    trained on the last step as with 1."""
     decoder_upsample: str = "subpixel"
     """How the decoder's stride-2 layers are computed: "subpixel" (networks.SubpixelConvTranspose)
     or "transpose" (flax's ConvTranspose, on a zero-dilated input). Same parameters and function;
@@ -118,6 +123,10 @@ class Config:
     def __post_init__(self):
         if self.conv_dtype not in CONV_DTYPES:
             raise ValueError(f"agent.conv_dtype={self.conv_dtype!r} is not valid; valid: {', '.join(CONV_DTYPES)}")
+        if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) \
+                or not 1 <= self.n_step <= self.history_length:
+            raise ValueError(f"agent.n_step={self.n_step!r} is not valid; valid choices: an integer from 1 to "
+                             f"agent.history_length ({self.history_length})")
         if self.decoder_upsample not in UPSAMPLES:
             raise ValueError(f"agent.decoder_upsample={self.decoder_upsample!r} is not valid; "
                              f"valid: {', '.join(UPSAMPLES)}")
@@ -454,7 +463,8 @@ def pretrain_update(state: AgentState, batch, key):
 
 
 def actor_critic_inputs(state: AgentState, batch, key):
-    """Posterior latents and actor inputs for the last transition of each sequence (no gradient into the model)."""
+    """Posterior latents and actor inputs for the last transition of each sequence, and the critics'
+    n-step transition that ends there (no gradient into the model)."""
     cfg, spec = state.config, state.spec
     model, _, _ = build_networks(cfg, spec)
     h = cfg.history_length
@@ -466,15 +476,18 @@ def actor_critic_inputs(state: AgentState, batch, key):
     features = jax.lax.stop_gradient(jnp.moveaxis(features, 0, 1))  # [B, L, F]
     actions = jnp.moveaxis(batch["action"], 0, 1)  # [B, L, A]
     first = jnp.moveaxis(first, 0, 1)  # [B, L]
+    n, s = cfg.n_step, h - cfg.n_step  # the critics' transition runs from row s to row h
+    powers = cfg.gamma ** jnp.arange(n, dtype=jnp.float32)[:, None]
     return dict(
         z=z[h - 1], next_z=z[h],
         x=actor_input(*_window(features[:, :h], actions[:, :h - 1], first[:, :h])),
         next_x=actor_input(*_window(features[:, 1:], actions[:, 1:h], first[:, 1:])),
-        action=batch["action"][h - 1],
-        reward=batch["reward"][h] * cfg.reward_scale,
-        discount=1.0 - batch["terminal"][h],
-        # 1 when the sequence is valid (see replay.sample) and its last transition stays in one episode
-        weight=batch["mask"][h] * (1.0 - batch["first"][h]),
+        critic_z=z[s],
+        action=batch["action"][s],
+        reward=jnp.sum(powers * batch["reward"][s + 1:h + 1], 0) * cfg.reward_scale,
+        discount=cfg.gamma ** n * (1.0 - batch["terminal"][h]),
+        # 1 when the sequence is valid (see replay.sample) and rows s..h stay in one episode
+        weight=batch["mask"][h] * jnp.prod(1.0 - batch["first"][s + 1:h + 1], 0),
     )
 
 
@@ -499,12 +512,13 @@ def actor_critic_update(state: AgentState, batch, key):
     actor_tx, critic_tx, alpha_tx = _ac_optimizers(cfg)
     k_latent, k_critic, k_actor = jax.random.split(key, 3)
     inputs = actor_critic_inputs(state, batch, k_latent)
-    tr = dict(obs=inputs["z"], next_obs=inputs["next_z"], policy_obs=inputs["x"], next_policy_obs=inputs["next_x"],
-              action=inputs["action"], reward=inputs["reward"], discount=cfg.gamma * inputs["discount"],
-              weight=inputs["weight"])
-    # All three gradients at the pre-update parameters, as in the paper's implementation.
+    tr = dict(obs=inputs["critic_z"], next_obs=inputs["next_z"], next_policy_obs=inputs["next_x"],
+              action=inputs["action"], reward=inputs["reward"], discount=inputs["discount"], weight=inputs["weight"])
+    # All three gradients at the pre-update parameters, as in the paper's implementation; the actor
+    # at the last step (the critics' step too with n_step 1).
     critic_stepped, metrics = ac.critic_step(state, actor, critic, critic_tx, tr, k_critic, cfg.tau, scale=0.5)
-    state, a_metrics = ac.actor_step(state, actor, critic, actor_tx, alpha_tx, tr, k_actor)
+    state, a_metrics = ac.actor_step(state, actor, critic, actor_tx, alpha_tx,
+                                     dict(tr, obs=inputs["z"], policy_obs=inputs["x"]), k_actor)
     state = state.replace(critic=critic_stepped.critic, critic_opt=critic_stepped.critic_opt,
                           target_critic=critic_stepped.target_critic, step=state.step + 1)
     metrics.update(a_metrics, alpha=jnp.exp(state.log_alpha))
