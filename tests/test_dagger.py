@@ -225,6 +225,7 @@ def test_a_sac_teacher_labels_the_states_with_its_deterministic_action(tmp_path,
 
 def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):
     import json
+    import shutil
 
     def refused(folder):
         with pytest.raises(ConfigError) as e:
@@ -243,3 +244,12 @@ def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):
     (tmp_path / "bare" / "config.json").write_text((tmp_path / "sac" / "config.json").read_text())
     assert "no checkpoint/" in refused(tmp_path / "bare")
     assert resolve("stack", "dagger", 0, {"agent.teacher": str(tmp_path / "sac")}, profile=None).agent == "dagger"
+    # A seed of a sweep: its folder has the checkpoint, the sweep's folder the config.
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "config.json").write_text(json.dumps(dict(json.loads((tmp_path / "sac" / "config.json").read_text()),
+                                                       seeds=2)))
+    shutil.copytree(tmp_path / "sac" / "checkpoint", sweep / "seed_1" / "checkpoint")
+    assert resolve("stack", "dagger", 0, {"agent.teacher": str(sweep / "seed_1")}, profile=None).agent == "dagger"
+    (sweep / "seed_2").mkdir()
+    assert "is not a seed of the run" in refused(sweep / "seed_2")  # the sweep's seeds are 0 and 1

@@ -12,8 +12,8 @@ env.include_state=true), or a flat state observation (stack):
                                   sac agent saved there (trained on the stack env's state)
 
 A trained teacher is the distillation route of an asymmetric setup: RL on the state, then a policy on the
-cameras that regresses onto it. Its labels are a smooth function of the state, where the oracle's switch
-between phases at thresholds, which a regression blurs at every boundary. The teacher's parameters are
+cameras that regresses onto it. Its labels change smoothly with the state, while the oracle's jump where
+it switches phase at a threshold, and a regression blurs each jump. The teacher's parameters are
 loaded when the agent is built and travel in its state (and its checkpoint) as constants, so its folder
 must still be there when a checkpoint is restored for `eval`.
 
