@@ -113,8 +113,8 @@ class Config:
     n_step: int = 1
     """Rewards summed in the critics' TD target (1, the paper's, to history_length): the critics learn
     Q(z_{H-n}, a_{H-n}) against sum_k gamma^k r + gamma^n V(z_H) along the sequence's last n steps; a
-    sequence with an episode start inside those steps is left out of the critics' loss. The actor is
-    trained on the last step as with 1."""
+    sequence with an episode start inside those steps is left out of the critics' loss, and of the
+    actor's, which is trained on the last step as with 1."""
     decoder_upsample: str = "subpixel"
     """How the decoder's stride-2 layers are computed: "subpixel" (networks.SubpixelConvTranspose)
     or "transpose" (flax's ConvTranspose, on a zero-dilated input). Same parameters and function;
