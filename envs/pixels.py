@@ -21,6 +21,10 @@ Views:
     DM-Control-from-pixels benchmarks (cartpole: the fixed front camera;
     cheetah, walker: the "side" camera that tracks the torso's centre of mass).
 
+`frames=k` (every view) observes the last k images on the channel axis, oldest first, so a policy
+that reads one observation sees motion (DrQ and the DM-Control-from-pixels agents stack 3). The
+first observation of an episode repeats its image k times. The replay then holds k images per step.
+
 `supersample=k` (every view) casts k x k rays per output pixel and averages them:
 anti-aliasing, at k^2 times the rays. MuJoCo's own offscreen renderer, which
 dm_control's pixel benchmarks use, multisamples 4 times per pixel by default
@@ -49,6 +53,8 @@ OPTION_DOCS = {
     "pool": "side_by_side: render each camera at full width and average column pairs (False: half width, "
             "half the rays).",
     "supersample": "Rays per pixel side (1-4), averaged: anti-aliasing at supersample^2 times the rays.",
+    "frames": "Images per observation (1-8): the last ones on the channel axis, oldest first; an episode's "
+              "first observation repeats its image.",
     "action_repeat": "Control steps per agent step, with the action held; 0 takes the task's usual repeat.",
     "episode_steps": "Control steps per episode before action repeat (DM-Control: 1000).",
 }
@@ -59,11 +65,12 @@ class Pixels(core.ImageObs):
 
     `cameras`: camera names or ids; `layout`: "single", "side_by_side" or
     "channels"; `pool`: for side_by_side, render each camera square and average
-    column pairs (True) or render each at half width directly (False).
+    column pairs (True) or render each at half width directly (False); `frames`: images per
+    observation, the last ones on the channel axis.
     """
 
     def __init__(self, env, cameras, size: int, layout: str = "single", include_state: bool = False,
-                 pool: bool = True, renderer: Renderer | None = None, supersample: int = 1):
+                 pool: bool = True, renderer: Renderer | None = None, supersample: int = 1, frames: int = 1):
         super().__init__(env, include_state)
         self.renderer = renderer or Renderer(env.unwrapped.mj_model)
         # Camera poses are recomputed before rendering: an env's reset may run only
@@ -74,6 +81,28 @@ class Pixels(core.ImageObs):
         self.layout = layout
         self.pool = pool
         self.supersample = supersample
+        self.frames = frames
+
+    def reset(self, key):
+        return self._stacked(super().reset(key), None)
+
+    def step(self, state, action):
+        return self._stacked(super().step(state, action), state.obs["pixels"])
+
+    def step_batch(self, states, actions):
+        return jax.vmap(self._stacked)(super().step_batch(states, actions), states.obs["pixels"])
+
+    def _stacked(self, state, previous):
+        """The new image after the previous observation's last frames - 1, or repeated on an episode's
+        first observation (one un-batched state)."""
+        if self.frames == 1:
+            return state
+        image = state.obs["pixels"]
+        repeated = jnp.concatenate([image] * self.frames, axis=-1)
+        if previous is not None:
+            shifted = jnp.concatenate([previous[..., image.shape[-1]:], image], axis=-1)
+            repeated = jnp.where(state.info["first"] > 0, repeated, shifted)
+        return state.replace(obs=dict(state.obs, pixels=repeated))
 
     def render(self, data):
         """uint8 [size, size, C] from one un-batched mjx.Data."""
@@ -94,7 +123,7 @@ class Pixels(core.ImageObs):
     @property
     def pixels_shape(self) -> tuple:
         channels = 3 * len(self.cameras) if self.layout == "channels" else 3
-        return (self.size, self.size, channels)
+        return (self.size, self.size, channels * self.frames)
 
 
 def _mean_pool(image, rows: int, cols: int):
@@ -106,7 +135,9 @@ def _mean_pool(image, rows: int, cols: int):
     return jnp.round(blocks.mean(axis=(1, 3))).astype(jnp.uint8)
 
 
-def _check(size: int, view: str | None = None, views=STACK_VIEWS, supersample: int = 1):
+def _check(size: int, view: str | None = None, views=STACK_VIEWS, supersample: int = 1, frames: int = 1):
+    if not isinstance(frames, int) or isinstance(frames, bool) or not 1 <= frames <= 8:
+        raise ValueError(f"frames={frames!r} is not valid; valid: 1 to 8 (images per observation)")
     if not isinstance(supersample, int) or isinstance(supersample, bool) or not 1 <= supersample <= 4:
         raise ValueError(f"supersample={supersample!r} is not valid; valid: 1, 2, 3, 4 (rays per pixel side)")
     if view is not None and view not in views:
@@ -118,28 +149,30 @@ def _check(size: int, view: str | None = None, views=STACK_VIEWS, supersample: i
 
 
 def make_stack_pixels(size: int = 64, view: str = "side_by_side", include_state: bool = False, pool: bool = True,
-                      supersample: int = 1, **stack_options):
+                      supersample: int = 1, frames: int = 1, **stack_options):
     """The stacking task seen by the two front cameras (see the module docstring)."""
-    _check(size, view, supersample=supersample)
+    _check(size, view, supersample=supersample, frames=frames)
     from envs import stack
 
     env = stack.make(**stack_options)
     layout = "side_by_side" if view == "side_by_side" else "channels"
     return Pixels(env, STACK_CAMERAS, size, layout=layout, include_state=include_state, pool=pool,
-                  supersample=supersample)
+                  supersample=supersample, frames=frames)
 
 
 def make_locomotion_pixels(name: str, size: int = 64, camera: int = 0, include_state: bool = False,
-                           action_repeat: int = 0, episode_steps: int = 1000, supersample: int = 1):
+                           action_repeat: int = 0, episode_steps: int = 1000, supersample: int = 1,
+                           frames: int = 1):
     """A DM-Control task seen by one camera of its XML (camera 0: the benchmark camera)."""
-    _check(size, supersample=supersample)
+    _check(size, supersample=supersample, frames=frames)
     from envs import locomotion
 
     env = locomotion.make_task(name, action_repeat=action_repeat, episode_steps=episode_steps)
     ncam = env.unwrapped.mj_model.ncam
     if not isinstance(camera, int) or not 0 <= camera < ncam:
         raise ValueError(f"camera={camera!r} is not valid; valid cameras for {name}: {', '.join(map(str, range(ncam)))}")
-    return Pixels(env, (camera,), size, layout="single", include_state=include_state, supersample=supersample)
+    return Pixels(env, (camera,), size, layout="single", include_state=include_state, supersample=supersample,
+                  frames=frames)
 
 
 class _Factory:

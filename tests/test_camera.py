@@ -230,6 +230,42 @@ def test_pixels_wrapper_is_a_scan_carry():
     assert diff.max() <= 1  # equal up to float rounding of differently fused programs
 
 
+def test_frames_stack_the_last_images_and_restart_with_each_episode():
+    # frames=3: each observation is the last three images, oldest first, the newest the frames=1 render of the
+    # same state; an episode's first observation (the reset and every auto-reset) repeats its image. The same
+    # through `step` and through the batched `step_batch` the training program uses.
+    from envs import core
+    from envs.pixels import Pixels
+
+    inner = core.wrap(_Shuffle(), episode_length=4)
+    one, three = Pixels(inner, ("front",), 12), Pixels(inner, ("front",), 12, frames=3)
+    assert three.observation_size == {"pixels": (12, 12, 9)}
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (10, 2, 3), minval=-1.0, maxval=1.0)
+
+    def rollout(env, batched):
+        def body(s, a):
+            s = env.step_batch(s, a) if batched else jax.vmap(env.step)(s, a)
+            return s, s
+        first = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+        _, states = jax.lax.scan(body, first, actions)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, states)
+
+    images = np.asarray(jax.jit(lambda: rollout(one, True))().obs["pixels"])  # [T, B, H, W, 3]
+    for batched in (False, True):
+        states = jax.jit(lambda: rollout(three, batched))()
+        stacked, first = np.asarray(states.obs["pixels"]), np.asarray(states.info["first"]) > 0
+        assert first[0].all() and first[5].all() and not first[1:5].any()  # the auto-reset at step 5
+        assert np.abs(stacked[..., 6:].astype(int) - images).max() <= 1
+        for t in range(len(stacked)):
+            for b in range(2):
+                if first[t, b]:
+                    expected = np.concatenate([stacked[t, b, ..., 6:]] * 3, -1)
+                else:
+                    expected = np.concatenate([stacked[t - 1, b, ..., 3:], stacked[t, b, ..., 6:]], -1)
+                np.testing.assert_array_equal(stacked[t, b], expected)
+        assert np.any(stacked[3, :, ..., :3] != stacked[3, :, ..., 6:])  # the frames differ as the bodies move
+
+
 def test_video_of_an_episode(tmp_path):
     import imageio
 
@@ -295,6 +331,8 @@ def test_options_are_validated():
         envs.make("walker_walk_pixels", camera=7)
     with pytest.raises(ValueError, match=r"supersample=0 is not valid; valid: 1, 2, 3, 4"):
         envs.make("cheetah_run_pixels", supersample=0)
+    with pytest.raises(ValueError, match=r"frames=0 is not valid; valid: 1 to 8"):
+        envs.make("stack_pixels", frames=0)
     assert envs.options("cartpole_swingup_pixels")["size"] == 64
 
 
