@@ -84,6 +84,29 @@ def test_updates_imitate_the_oracle_on_the_state_and_skip_masked_rows(stack_stat
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
 
 
+def test_ignore_obs_hides_those_features_from_the_state_policy_and_not_from_the_teacher(stack_states):
+    # With the objects' velocities ignored, the policy's action does not move when they do, and moves when a
+    # position does; the labels are the oracle's at the full states. On pixels, and with bad indices, one line.
+    velocities = tuple(range(13, 19)) + tuple(range(26, 32)) + tuple(range(39, 45))
+    spec = envs.spec(envs.make("stack"))
+    cfg = dagger.Config(hidden=(32,), batch_size=64, noise=0.0, ignore_obs=velocities)
+    state = jax.jit(lambda k: dagger.init(k, spec, cfg))(jax.random.PRNGKey(0))
+    state = state.replace(obs_stats={**state.obs_stats, "var": jnp.ones(layout.OBS_SIZE), "count": jnp.ones(())})
+    base = stack_states[:8]
+    moved = base.at[:, jnp.asarray(velocities)].add(3.0)
+    action = lambda obs: dagger.act(state, (), obs, jnp.zeros(8), None, False)[0]  # noqa: E731
+    np.testing.assert_array_equal(action(moved), action(base))
+    assert not np.allclose(action(base.at[:, 6].add(0.5)), action(base), atol=1e-4)  # red's x
+    seeing = state.replace(config=dataclasses.replace(cfg, ignore_obs=()))
+    assert not np.allclose(dagger.act(seeing, (), moved, jnp.zeros(8), None, False)[0], action(base), atol=1e-4)
+    np.testing.assert_array_equal(dagger.labels(state, moved), jax.vmap(oracle_policy)(moved))
+    with pytest.raises(ConfigError, match=r"agent.ignore_obs=\(13,\) is for the policy on the state"):
+        resolve("stack_pixels", "dagger", overrides={"agent.ignore_obs": "13"}, profile="cpu")
+    for bad in ("60", "13,13", "-1"):
+        with pytest.raises(ConfigError, match="valid choices: distinct feature indices from 0 to 59"):
+            resolve("stack", "dagger", overrides={"agent.ignore_obs": bad}, profile="cpu")
+
+
 def test_ema_decay_acts_with_the_moving_average_of_the_trained_parameters(stack_states):
     # Three updates with ema_decay 0.75: the acting parameters are 0.75 * previous average + 0.25 * trained after
     # each, so they lag the trained ones, and the action is that of the average. With 0 there is no average.

@@ -90,6 +90,12 @@ class Config:
     """Act with a moving average of the parameters, avg <- decay * avg + (1 - decay) * new after each
     update; 0: act with the trained parameters themselves."""
 
+    ignore_obs: tuple = ()
+    """Indices of the stack state's features that the state policy reads as 0 (after the standardisation);
+    () reads all. The teacher still reads every feature, so this measures what a policy that cannot see
+    some of them loses, for example the objects' velocities (13-18, 26-31, 39-44), which one camera frame
+    does not show. The state policy only: () on stack_pixels."""
+
     teacher: str = "oracle"
     """Who labels the states: "oracle" (the scripted stacking oracle), or the folder of a `sac` run on the
     stack env (config.json and checkpoint/; a sweep's seed_N folder works), whose deterministic action is
@@ -112,6 +118,11 @@ class Config:
         if not 0 <= self.lr_final_scale <= 1:
             raise ValueError(f"agent.lr_final_scale={self.lr_final_scale!r} is not valid; "
                              "valid choices: a number in [0, 1]")
+        ignored = tuple(self.ignore_obs)
+        if (any(isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < layout.OBS_SIZE for i in ignored)
+                or len(set(ignored)) != len(ignored)):
+            raise ValueError(f"agent.ignore_obs={self.ignore_obs!r} is not valid; valid choices: distinct feature "
+                             f"indices from 0 to {layout.OBS_SIZE - 1}, for example 13,14,15")
         if not self.noise >= 0:
             raise ValueError(f"agent.noise={self.noise!r} is not valid; valid choices: a number >= 0")
 
@@ -155,11 +166,14 @@ def network(config: Config, spec) -> nn.Module:
 
 def policy_input(state: AgentState, obs, key=None):
     """What the policy reads of a batched observation: the images (shifted when key is given) on a pixel env,
-    else the standardised state."""
+    else the standardised state, its ignore_obs features 0."""
     if state.spec.has_pixels:
         images = model_images(obs["pixels"], state.spec)
         return images if key is None else random_shift(images, key, state.config.shift)
-    return sac.normalize(state.obs_stats, sac.state_obs(obs))
+    x = sac.normalize(state.obs_stats, sac.state_obs(obs))
+    if state.config.ignore_obs:
+        x = x.at[..., jnp.asarray(state.config.ignore_obs)].set(0.0)
+    return x
 
 
 def teacher_spec(spec):
@@ -213,6 +227,9 @@ def init(key, spec, config: Config) -> AgentState:
         raise ValueError(f"agent dagger learns from the stack oracle, which needs the stack env's state "
                          f"({layout.OBS_SIZE} floats, 5 actions), got state size {size} and {spec.action_size} "
                          "actions; valid envs: stack, stack_pixels with env.include_state=true")
+    if spec.has_pixels and config.ignore_obs:
+        raise ValueError(f"agent.ignore_obs={config.ignore_obs!r} is for the policy on the state; valid choices "
+                         "on a pixel env: () (the pixel policy never reads the state)")
     net = network(config, spec)
     if spec.has_pixels:
         example = model_images(jnp.zeros((1,) + spec.obs["pixels"].shape, jnp.uint8), spec)
