@@ -77,6 +77,52 @@ class ConvEncoder(nn.Module):
         return x.reshape(lead + (self.features,)).astype(jnp.float32)
 
 
+def spatial_softmax(maps, temperature=1.0):
+    """Feature maps [..., H, W, C] -> [..., 2C]: for each channel, the expected (x, y) image coordinate, in
+    [-1, 1] from the left (top) pixel's centre to the right (bottom) one's, under the softmax of that map
+    over its pixels, at the given temperature (Levine et al. 2016, "End-to-End Training of Deep Visuomotor
+    Policies"). Where a map peaks, so do its coordinates, to a fraction of a pixel."""
+    h, w, c = maps.shape[-3:]
+    flat = maps.reshape(maps.shape[:-3] + (h * w, c)) / temperature
+    weights = jax.nn.softmax(flat, axis=-2)  # over the pixels
+    ys, xs = jnp.meshgrid(jnp.linspace(-1.0, 1.0, h), jnp.linspace(-1.0, 1.0, w), indexing="ij")
+    x = jnp.einsum("...pc,p->...c", weights, xs.reshape(-1))
+    y = jnp.einsum("...pc,p->...c", weights, ys.reshape(-1))
+    return jnp.concatenate([x, y], axis=-1)
+
+
+class SpatialSoftmaxEncoder(nn.Module):
+    """Images [..., H, W, C] float -> features [..., features]: where things are, kept at half resolution.
+
+    One 5x5 stride-2 conv, two 3x3 convs at that half resolution (widths base_depth), a 1x1 conv to
+    features / 2 maps, then `spatial_softmax` with a learned temperature: the expected (x, y) of each map.
+    ConvEncoder strides down to one 1x1 vector, which keeps what is in the image more than where; a
+    policy that must put the fingers around an object needs the where.
+    """
+
+    base_depth: int = 32
+    features: int = 256
+    negative_slope: float = 0.2
+    kernel_init: Callable = nn.initializers.glorot_uniform()
+    dtype: Any = None
+
+    @nn.compact
+    def __call__(self, x):
+        if self.features % 2:
+            raise ValueError(f"a spatial-softmax encoder gives 2 features per map; features={self.features} "
+                             "must be even")
+        lead, image = x.shape[:-3], x.shape[-3:]
+        x = x.reshape((-1,) + image)
+        for i, (kernel, stride) in enumerate((((5, 5), 2), ((3, 3), 1), ((3, 3), 1))):
+            x = nn.Conv(self.base_depth, kernel, strides=stride, padding="SAME", kernel_init=self.kernel_init,
+                        dtype=self.dtype)(x)
+            x = nn.leaky_relu(x, self.negative_slope)
+        maps = nn.Conv(self.features // 2, (1, 1), kernel_init=self.kernel_init, dtype=self.dtype)(x)
+        log_temperature = self.param("log_temperature", nn.initializers.zeros, ())
+        points = spatial_softmax(maps.astype(jnp.float32), jnp.exp(log_temperature))
+        return points.reshape(lead + (self.features,))
+
+
 UPSAMPLES = ("transpose", "subpixel")
 
 

@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import envs
@@ -49,6 +50,49 @@ def test_the_policy_reads_the_pixels_and_never_the_state(stack_states):
     params = state.policy["params"]
     assert set(params) == {"encoder", "head"}
     assert params["encoder"]["Conv_0"]["kernel"].shape == (5, 5, 3, PIXEL_CFG.base_depth)
+
+
+def test_spatial_softmax_gives_where_each_map_peaks():
+    from jaxrl_stack.networks import spatial_softmax
+
+    maps = jnp.zeros((2, 5, 7, 3)).at[0, 1, 6, 0].set(50.0).at[0, 4, 0, 1].set(50.0).at[1, 2, 3, 2].set(50.0)
+    xy = np.asarray(spatial_softmax(maps))  # [2, 6]: x of the 3 maps, then y
+    np.testing.assert_allclose(xy[0, [0, 3]], [1.0, -0.5], atol=1e-4)  # row 1 of 5, column 6 of 7
+    np.testing.assert_allclose(xy[0, [1, 4]], [-1.0, 1.0], atol=1e-4)  # bottom left
+    np.testing.assert_allclose(xy[0, [2, 5]], [0.0, 0.0], atol=1e-6)  # a flat map: the centre
+    np.testing.assert_allclose(xy[1, [2, 5]], [0.0, 0.0], atol=1e-4)  # the middle pixel
+    cooler = np.asarray(spatial_softmax(maps, temperature=1e4))  # a high temperature flattens every map
+    np.testing.assert_allclose(cooler, 0.0, atol=0.01)
+
+
+def test_a_spatial_softmax_pixel_policy_learns_its_labels():
+    # encoder "spatial_softmax": the encoder gives feature_size coordinates in [-1, 1], and 60 updates on one
+    # batch of images bring the policy's actions onto fixed labels; a bad encoder name is one line.
+    cfg = dataclasses.replace(PIXEL_CFG, encoder="spatial_softmax", lr=3e-3, noise=0.0, shift=0)
+    state = jax.jit(lambda k: dagger.init(k, PIXEL_SPEC, cfg))(jax.random.PRNGKey(0))
+    assert set(state.policy["params"]["encoder"]) >= {"Conv_0", "Conv_3", "log_temperature"}
+    pixels = jax.random.randint(jax.random.PRNGKey(1), (8, SIZE, SIZE, 3), 0, 256).astype(jnp.uint8)
+    net = dagger.network(cfg, PIXEL_SPEC)
+    features = net.encoder.apply({"params": state.policy["params"]["encoder"]}, pixels / 255.0)
+    assert features.shape == (8, cfg.feature_size) and float(jnp.abs(features).max()) <= 1.0
+    targets = jax.random.uniform(jax.random.PRNGKey(2), (8, 5), minval=-0.8, maxval=0.8)
+
+    def error(s):
+        action = jnp.tanh(net.apply(s.policy, dagger.policy_input(s, {"pixels": pixels})))
+        return float(jnp.mean(jnp.sum((action - targets) ** 2, -1)))
+
+    @jax.jit
+    def train(s):
+        def body(i, s):
+            inputs = dagger.policy_input(s, {"pixels": pixels})
+            grads = jax.grad(lambda p: dagger.loss(p, s, inputs, targets, jnp.ones(8))[0])(s.policy)
+            updates, opt = dagger.optimizer(cfg).update(grads, s.opt, s.policy)
+            return s.replace(policy=optax.apply_updates(s.policy, updates), opt=opt)
+        return jax.lax.fori_loop(0, 60, body, s)
+
+    assert error(train(state)) < 0.25 * error(state)
+    with pytest.raises(ConfigError, match=r"agent.encoder='keypoints' is not valid; valid choices: conv, spatial"):
+        resolve("stack_pixels", "dagger", overrides={"agent.encoder": "keypoints"}, profile="cpu")
 
 
 def test_updates_imitate_the_oracle_on_the_state_and_skip_masked_rows(stack_states):

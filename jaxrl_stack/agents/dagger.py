@@ -4,8 +4,9 @@ imitates a teacher on the stack env's state, at the states it visits itself.
 What sees what, for an observation {"pixels": uint8 [H, W, C], "state": float32 [D]} (stack_pixels with
 env.include_state=true), or a flat state observation (stack):
 
-    policy (acting, evaluation,   obs["pixels"] only, through networks.ConvEncoder (SLAC's encoder) and
-    its training input)           an MLP; on the stack env, the state through the MLP alone
+    policy (acting, evaluation,   obs["pixels"] only, through networks.ConvEncoder (SLAC's encoder; or
+    its training input)           SpatialSoftmaxEncoder, with encoder "spatial_softmax") and an MLP; on
+                                  the stack env, the state through the MLP alone
     teacher (training labels)     obs["state"]: with `teacher` "oracle", envs.stack.oracle.policy, the
                                   scripted oracle, a pure function of the state that stacks every triplet;
                                   with `teacher` a run folder, the deterministic action tanh(mean) of the
@@ -59,7 +60,9 @@ from envs.stack.oracle import policy as oracle_policy
 from jaxrl_stack.agents import Agent, sac
 from jaxrl_stack.agents.sac_asym import random_shift
 from jaxrl_stack.agents.slac import CONV_DTYPES, model_images
-from jaxrl_stack.networks import MLP, ConvEncoder
+from jaxrl_stack.networks import MLP, ConvEncoder, SpatialSoftmaxEncoder
+
+ENCODERS = {"conv": ConvEncoder, "spatial_softmax": SpatialSoftmaxEncoder}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +81,10 @@ class Config:
     """Channels of the encoder's first conv, doubled at each stride-2 stage (pixels only)."""
     feature_size: int = 256
     """Width of the encoder's output, the MLP's input (pixels only)."""
+    encoder: str = "conv"
+    """The pixel policy's encoder: "conv", SLAC's convs down to one feature vector; "spatial_softmax", convs
+    at half resolution, then the expected image coordinates of feature_size / 2 maps (networks.
+    SpatialSoftmaxEncoder), which keep where things are."""
     shift: int = 4
     """Random shift of the images in updates, up to this many pixels each way (DrQ); 0: off."""
     conv_dtype: str = "float32"
@@ -105,6 +112,8 @@ class Config:
         if not isinstance(self.teacher, str) or not self.teacher:
             raise ValueError(f"agent.teacher={self.teacher!r} is not valid; valid choices: oracle, or the "
                              "folder of a sac run on the stack env")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"agent.encoder={self.encoder!r} is not valid; valid choices: {', '.join(ENCODERS)}")
         if self.conv_dtype not in CONV_DTYPES:
             raise ValueError(f"agent.conv_dtype={self.conv_dtype!r} is not valid; valid: {', '.join(CONV_DTYPES)}")
         if isinstance(self.shift, bool) or not isinstance(self.shift, int) or self.shift < 0:
@@ -160,8 +169,8 @@ def network(config: Config, spec) -> nn.Module:
     head = MLP(tuple(config.hidden), spec.action_size)
     if not spec.has_pixels:
         return head
-    return PixelPolicy(ConvEncoder(config.base_depth, config.feature_size, dtype=CONV_DTYPES[config.conv_dtype]),
-                       head)
+    encoder = ENCODERS[config.encoder]
+    return PixelPolicy(encoder(config.base_depth, config.feature_size, dtype=CONV_DTYPES[config.conv_dtype]), head)
 
 
 def policy_input(state: AgentState, obs, key=None):
