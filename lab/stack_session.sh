@@ -54,6 +54,7 @@
 #   dagger_pixels32_sac:S the dagger_pixels_sac job at 32 updates per vectorised step
 #   dagger_pixels_sac_f2:S the dagger_pixels_sac job seeing the last two images (--env.frames 2; replay 12.6 GB)
 #   dagger_pixels_sac_f3:S the same with the last three (--env.frames 3; replay 18.9 GB)
+#   dagger_pixels_sac_ss:S the dagger_pixels_sac job with the spatial-softmax encoder (--agent.encoder spatial_softmax)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
@@ -144,6 +145,8 @@ for job in "${jobs[@]}"; do
                                 --env.frames 2) ;;
     dagger_pixels_sac_f3) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher"
                                 --env.frames 3) ;;
+    dagger_pixels_sac_ss) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher"
+                                --agent.encoder spatial_softmax) ;;
     slac) args=(--env stack_pixels --agent slac --preset gpu) ;;
     slac_n3) args=(--env stack_pixels --agent slac --preset gpu --agent.n_step 3) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
