@@ -54,7 +54,8 @@
 #   dagger_pixels32_sac:S the dagger_pixels_sac job at 32 updates per vectorised step
 #   dagger_pixels_sac_f2:S the dagger_pixels_sac job seeing the last two images (--env.frames 2; replay 12.6 GB)
 #   dagger_pixels_sac_f3:S the same with the last three (--env.frames 3; replay 18.9 GB)
-#   dagger_pixels_sac_ss:S the dagger_pixels_sac job with the spatial-softmax encoder (--agent.encoder spatial_softmax)
+#   dagger_pixels_sac_ss:S the dagger_pixels_sac job with the spatial-softmax encoder (--agent.encoder
+#                    spatial_softmax; its update of 512 images costs 2.5x the default's on a CPU, so give it more time)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
