@@ -28,16 +28,16 @@ def play(run_dir: Path, episodes: int, key_offset: int = 30_000):
     import numpy as np
 
     import envs
-    from jaxrl_stack import agents, checkpoint
+    from jaxrl_stack import agents
     from jaxrl_stack.agents import dagger, sac
-    from jaxrl_stack.config import env_spec, load_run_config
+    from jaxrl_stack.cli import restore_checkpoints
+    from jaxrl_stack.config import load_run_config
 
     run = load_run_config(run_dir)
     if run.agent != "dagger":
         raise ValueError(f"--run-dir {run_dir} holds a {run.agent} run; valid choices: a dagger run folder")
     module = agents.get("dagger")
-    template = module.init(jax.random.PRNGKey(0), env_spec(run.env, **run.env_options), run.agent_config)
-    agent = checkpoint.restore(run_dir / "checkpoint", template)
+    agent, = restore_checkpoints(run, [run_dir])
     env = envs.make(run.env, **run.env_options)
     step = envs.batch_step(env)
     start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(key_offset + run.seed), episodes))

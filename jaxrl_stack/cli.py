@@ -198,6 +198,30 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
     return 128 + signal.Signals[reason].value if reason in ("SIGINT", "SIGTERM") else 0
 
 
+def restore_checkpoints(run, folders) -> list:
+    """The agent state saved in each folder's checkpoint/ by a run of configuration `run`, restored before any
+    program is built; a missing or unusable checkpoint is a one-line ConfigError."""
+    for folder in folders:
+        if not (Path(folder) / "checkpoint").is_dir():
+            raise ConfigError(f"no checkpoint in {folder}; runs save it at the end unless --train.checkpoint false")
+    import jax
+
+    from jaxrl_stack import agents, checkpoint
+
+    module = agents.get(run.agent)
+    spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
+    template = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
+    states = []
+    for folder in folders:
+        try:
+            states.append(checkpoint.restore(Path(folder) / "checkpoint", template))
+        except Exception as e:  # orbax's own errors are long; what matters is that this checkpoint is unusable
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ConfigError(f"the checkpoint in {folder} cannot be restored for its config.json: damaged, or "
+                              f"written by another run ({first[:200]})") from None
+    return states
+
+
 def _eval(args, rest):
     """The run's checkpoint on its saved config, with only the given --env.NAME options changed. A sweep's
     folder evaluates every seed's checkpoint in one vmapped program, each seed as `--run-dir D/seed_N` does."""
@@ -222,27 +246,13 @@ def _eval(args, rest):
 
     seed_list = list(range(run.seed, run.seed + seeds)) or [run.seed]
     folders = loggers.seed_folders(run_dir, seed_list if seeds else None)  # [run_dir] for one run
-    for folder in folders:
-        if not (folder / "checkpoint").is_dir():
-            raise ConfigError(f"no checkpoint in {folder}; runs save it at the end unless --train.checkpoint false")
+    states = restore_checkpoints(run, folders)
 
     import jax
     import numpy as np
 
-    from jaxrl_stack import agents, checkpoint
     from jaxrl_stack.train import Runner
 
-    module = agents.get(run.agent)
-    spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
-    template = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
-    states = []
-    for folder in folders:
-        try:  # before the program is built: a checkpoint that cannot be used stops here
-            states.append(checkpoint.restore(folder / "checkpoint", template))
-        except Exception as e:  # orbax's own errors are long; what matters is that this checkpoint is unusable
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise ConfigError(f"the checkpoint in {folder} cannot be restored for its config.json: damaged, or "
-                              f"written by another run ({first[:200]})") from None
     # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
     runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), seeds=seeds)
     if seeds:  # each seed's key is the one its own folder's evaluation uses

@@ -113,7 +113,7 @@ class SpatialSoftmaxEncoder(nn.Module):
                              "must be even")
         lead, image = x.shape[:-3], x.shape[-3:]
         x = x.reshape((-1,) + image)
-        for i, (kernel, stride) in enumerate((((5, 5), 2), ((3, 3), 1), ((3, 3), 1))):
+        for kernel, stride in (((5, 5), 2), ((3, 3), 1), ((3, 3), 1)):
             x = nn.Conv(self.base_depth, kernel, strides=stride, padding="SAME", kernel_init=self.kernel_init,
                         dtype=self.dtype)(x)
             x = nn.leaky_relu(x, self.negative_slope)

@@ -179,10 +179,7 @@ def policy_input(state: AgentState, obs, key=None):
     if state.spec.has_pixels:
         images = model_images(obs["pixels"], state.spec)
         return images if key is None else random_shift(images, key, state.config.shift)
-    x = sac.normalize(state.obs_stats, sac.state_obs(obs))
-    if state.config.ignore_obs:
-        x = x.at[..., jnp.asarray(state.config.ignore_obs)].set(0.0)
-    return x
+    return sac.zero_features(sac.normalize(state.obs_stats, sac.state_obs(obs)), state.config.ignore_obs)
 
 
 def teacher_spec(spec):

@@ -161,9 +161,12 @@ def features(config: Config, stats, obs):
     x = normalize(stats, obs)
     if config.constant_obs_std > 0:  # Config makes sure the statistics exist
         x = jnp.where(held(stats, config.constant_obs_std), 0.0, x)
-    if config.ignore_obs:
-        x = x.at[..., jnp.asarray(config.ignore_obs)].set(0.0)
-    return x
+    return zero_features(x, config.ignore_obs)
+
+
+def zero_features(x, indices):
+    """x [..., D] with the features at `indices` set to 0 (none when empty)."""
+    return x.at[..., jnp.asarray(indices)].set(0.0) if indices else x
 
 
 def update_stats(stats, obs, weight):
