@@ -95,6 +95,34 @@ def test_a_spatial_softmax_pixel_policy_learns_its_labels():
         resolve("stack_pixels", "dagger", overrides={"agent.encoder": "keypoints"}, profile="cpu")
 
 
+def test_state_loss_teaches_the_encoder_the_state_and_acting_never_reads_it(stack_states):
+    # state_loss 1: 80 updates on one batch bring the state head onto the standardised states of its frames,
+    # the encoder's gradient carries that loss (it differs from the imitation loss's alone), and acting still reads the
+    # pixels alone. On the stack env, or negative, it is a one-line error.
+    cfg = dataclasses.replace(PIXEL_CFG, state_loss=1.0, lr=3e-3, noise=0.0, shift=0)
+    state0 = jax.jit(lambda k: dagger.init(k, PIXEL_SPEC, cfg))(jax.random.PRNGKey(0))
+    assert set(state0.policy["params"]) == {"encoder", "head", "state_head"}
+    pixels = jax.random.randint(jax.random.PRNGKey(1), (8, SIZE, SIZE, 3), 0, 256).astype(jnp.uint8)
+    obs = {"pixels": pixels, "state": stack_states[:8]}
+    batch = dict(obs=jax.tree.map(lambda x: x[None], obs), action=jnp.zeros((1, 8, 5)), mask=jnp.ones((1, 8)))
+    trained, metrics = jax.jit(lambda s: jax.lax.fori_loop(
+        0, 80, lambda i, c: update(c[0], batch, jax.random.PRNGKey(i)), (s, update(s, batch, jax.random.PRNGKey(0))[1])
+    ))(state0)
+    first = update(state0, batch, jax.random.PRNGKey(0))[1]
+    assert float(first["state_loss"]) > 4 * float(metrics["state_loss"]), (first, metrics)
+    assert float(first["state_loss"]) > 1.0  # it is the sum over 60 standardised features, not their mean
+    grad = [jax.grad(lambda p: dagger.loss(p, state0, pixels / 255.0, jnp.zeros((8, 5)), jnp.ones(8), targets)[0])(
+        state0.policy)["params"]["encoder"]["Conv_0"]["kernel"] for targets in (stack_states[:8], None)]
+    assert not np.allclose(grad[0], grad[1])
+    a, _ = act(trained, (), obs, jnp.ones(8), None, False)
+    b, _ = act(trained, (), {"pixels": pixels}, jnp.ones(8), None, False)
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ConfigError, match=r"agent.state_loss=1.0 is for the policy on pixels; valid choices"):
+        resolve("stack", "dagger", overrides={"agent.state_loss": 1.0}, profile="cpu")
+    with pytest.raises(ConfigError, match=r"agent.state_loss=-1.0 is not valid; valid choices: a number >= 0"):
+        resolve("stack_pixels", "dagger", overrides={"agent.state_loss": -1.0}, profile="cpu")
+
+
 def test_updates_imitate_the_oracle_on_the_state_and_skip_masked_rows(stack_states):
     # The state policy, 150 updates on one batch of 64 stack states: its actions move onto the oracle's at
     # those states. Rows with mask 0 carry a state whose label would be different; they change nothing.

@@ -35,6 +35,11 @@ With `ema_decay` > 0 the policy that acts (in training and in evaluation) is an 
 average of the trained parameters, updated after every Adam step, which smooths the step-to-step
 noise of the regression (Polyak averaging of the iterates).
 
+With `state_loss` > 0 (pixels only) a linear head on the encoder's features also regresses the
+standardised state of the same frames, weighted by `state_loss` against the imitation loss: the
+simulator's state teaches the encoder where the objects and the gripper are, as the auxiliary targets of
+asymmetric actor-critic (Pinto et al. 2017). Acting never reads the head or the state.
+
 Exploration (`noise`) adds Gaussian noise to the policy's action while training, which widens the
 states the oracle labels. Evaluation acts with the policy alone.
 
@@ -97,6 +102,11 @@ class Config:
     """Act with a moving average of the parameters, avg <- decay * avg + (1 - decay) * new after each
     update; 0: act with the trained parameters themselves."""
 
+    state_loss: float = 0.0
+    """Weight of the auxiliary loss on pixels: the squared error of a linear head on the encoder's
+    features against the standardised state (its running statistics), summed over the features and
+    added to the imitation loss; 0: no head. Pixel envs only."""
+
     ignore_obs: tuple = ()
     """Indices of the stack state's features that the state policy reads as 0 (after the standardisation);
     () reads all. The teacher still reads every feature, so this measures what a policy that cannot see
@@ -132,6 +142,9 @@ class Config:
                 or len(set(ignored)) != len(ignored)):
             raise ValueError(f"agent.ignore_obs={self.ignore_obs!r} is not valid; valid choices: distinct feature "
                              f"indices from 0 to {layout.OBS_SIZE - 1}, for example 13,14,15")
+        if isinstance(self.state_loss, bool) or not isinstance(self.state_loss, (int, float)) \
+                or not self.state_loss >= 0:
+            raise ValueError(f"agent.state_loss={self.state_loss!r} is not valid; valid choices: a number >= 0")
         if not self.noise >= 0:
             raise ValueError(f"agent.noise={self.noise!r} is not valid; valid choices: a number >= 0")
 
@@ -141,7 +154,7 @@ class AgentState:
     policy: Any
     opt: Any
     step: jax.Array
-    obs_stats: Any  # sac's running statistics on a state observation with obs_norm, else None
+    obs_stats: Any  # sac's running statistics of the state with obs_norm (or state_loss on pixels), else None
     average: Any  # the moving average of `policy` that acts, with ema_decay > 0, else None
     teacher: Any  # the sac teacher's state (actor and observation statistics only) with a teacher folder, else None
     config: Config = struct.field(pytree_node=False)
@@ -149,13 +162,20 @@ class AgentState:
 
 
 class PixelPolicy(nn.Module):
-    """Images [..., H, W, C] in [0, 1] -> pre-tanh action: the conv encoder, then the MLP."""
+    """Images [..., H, W, C] in [0, 1] -> pre-tanh action: the conv encoder, then the MLP. With state_size
+    > 0 and with_state, also the linear state head's prediction from the same features."""
 
     encoder: ConvEncoder
     head: MLP
+    state_size: int = 0
 
-    def __call__(self, images):
-        return self.head(self.encoder(images))
+    @nn.compact
+    def __call__(self, images, with_state: bool = False):
+        features = self.encoder(images)
+        action = self.head(features)
+        if not with_state:
+            return action
+        return action, nn.Dense(self.state_size, name="state_head")(features)
 
 
 def optimizer(config: Config) -> optax.GradientTransformation:
@@ -170,7 +190,9 @@ def network(config: Config, spec) -> nn.Module:
     if not spec.has_pixels:
         return head
     encoder = ENCODERS[config.encoder]
-    return PixelPolicy(encoder(config.base_depth, config.feature_size, dtype=CONV_DTYPES[config.conv_dtype]), head)
+    state_size = layout.OBS_SIZE if config.state_loss > 0 else 0
+    return PixelPolicy(encoder(config.base_depth, config.feature_size, dtype=CONV_DTYPES[config.conv_dtype]), head,
+                       state_size)
 
 
 def policy_input(state: AgentState, obs, key=None):
@@ -233,18 +255,21 @@ def init(key, spec, config: Config) -> AgentState:
         raise ValueError(f"agent dagger learns from the stack oracle, which needs the stack env's state "
                          f"({layout.OBS_SIZE} floats, 5 actions), got state size {size} and {spec.action_size} "
                          "actions; valid envs: stack, stack_pixels with env.include_state=true")
+    if not spec.has_pixels and config.state_loss:
+        raise ValueError(f"agent.state_loss={config.state_loss!r} is for the policy on pixels; valid choices on "
+                         "the stack env: 0 (the state policy reads the state itself)")
     if spec.has_pixels and config.ignore_obs:
         raise ValueError(f"agent.ignore_obs={config.ignore_obs!r} is for the policy on the state; valid choices "
                          "on a pixel env: () (the pixel policy never reads the state)")
     net = network(config, spec)
     if spec.has_pixels:
         example = model_images(jnp.zeros((1,) + spec.obs["pixels"].shape, jnp.uint8), spec)
-        stats = None
+        stats = sac.init_stats(dataclasses.replace(config, obs_norm=config.state_loss > 0), size)
     else:
         example = jnp.zeros((1, size))
         stats = sac.init_stats(config, size)
     teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec)
-    params = net.init(key, example)
+    params = net.init(key, example, True) if config.state_loss > 0 else net.init(key, example)
     return AgentState(policy=params, opt=optimizer(config).init(params), step=jnp.zeros((), jnp.int32),
                       obs_stats=stats, average=params if config.ema_decay > 0 else None, teacher=teacher,
                       config=config, spec=spec)
@@ -263,11 +288,20 @@ def act(state: AgentState, carry, obs, first, key, explore: bool):
     return action, carry
 
 
-def loss(params, state: AgentState, inputs, labels, weight):
-    """Weighted mean over the batch of the squared error between tanh(policy) and the teacher's actions."""
-    action = jnp.tanh(network(state.config, state.spec).apply(params, inputs))
-    err = jnp.sum((action - labels) ** 2, -1)
-    return jnp.sum(weight * err) / jnp.maximum(jnp.sum(weight), 1.0), action
+def loss(params, state: AgentState, inputs, labels, weight, state_targets=None):
+    """Weighted mean over the batch of the squared error between tanh(policy) and the teacher's actions;
+    with state_targets (state_loss > 0), plus state_loss times that of the state head against them. Returns
+    the total and (action, the imitation part, the state part)."""
+    net = network(state.config, state.spec)
+    total = jnp.maximum(jnp.sum(weight), 1.0)
+    if state_targets is None:
+        pre, state_err = net.apply(params, inputs), jnp.zeros(())
+    else:
+        pre, predicted = net.apply(params, inputs, True)
+        state_err = jnp.sum(weight * jnp.sum((predicted - state_targets) ** 2, -1)) / total
+    action = jnp.tanh(pre)
+    imitation = jnp.sum(weight * jnp.sum((action - labels) ** 2, -1)) / total
+    return imitation + state.config.state_loss * state_err, (action, imitation, state_err)
 
 
 def update(state: AgentState, batch, key):
@@ -277,16 +311,20 @@ def update(state: AgentState, batch, key):
     weight = batch["mask"][0]
     states = sac.state_obs(obs)
     targets = labels(state, states)
-    if not state.spec.has_pixels:
-        state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
+    state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
     inputs = policy_input(state, obs, key if state.spec.has_pixels else None)
-    (value, action), grads = jax.value_and_grad(loss, has_aux=True)(state.policy, state, inputs, targets, weight)
+    state_targets = sac.normalize(state.obs_stats, states) if cfg.state_loss > 0 else None
+    (_, (action, value, state_err)), grads = jax.value_and_grad(loss, has_aux=True)(
+        state.policy, state, inputs, targets, weight, state_targets)
     updates, opt = optimizer(cfg).update(grads, state.opt, state.policy)
     agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(targets[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
     policy = optax.apply_updates(state.policy, updates)
     average = None if state.average is None else optax.incremental_update(policy, state.average, 1 - cfg.ema_decay)
     state = state.replace(policy=policy, average=average, opt=opt, step=state.step + 1)
-    return state, dict(imitation_loss=value, gripper_agreement=agree, grad_norm=optax.tree.norm(grads))
+    metrics = dict(imitation_loss=value, gripper_agreement=agree, grad_norm=optax.tree.norm(grads))
+    if cfg.state_loss > 0:
+        metrics["state_loss"] = state_err
+    return state, metrics
 
 
 def sequence_length(config: Config) -> int:
