@@ -7,11 +7,14 @@ JSON line per setting; the ratio train/env is the number to compare across machi
 KEY=VALUE[,KEY=VALUE] adds a row for the training program with those options too, timed in the same
 process against the same env rate. --seeds 1 3 also times each setting as a vmapped sweep of 3 seeds
 (one program, as `jaxrl-stack sweep --seeds 3` runs it): its `train_sps` counts the env steps of every
-seed, next to the one seed's.
+seed, next to the one seed's. --kernel-grad xla patches times each training program with each way of
+differentiating the conv kernels (networks.kernel_grad; default: auto only).
 
     python experiments/bench_loop.py --env cheetah_run --agent sac --num-envs 128 1024 \
         --agent.batch_size 512 --train.updates_per_step 8 --variant train.sample_together=true
     python experiments/bench_loop.py --env stack --agent sac --preset gpu --steps 20 --seeds 1 3
+    python experiments/bench_loop.py --env stack_pixels --agent dagger --preset cpu --steps 20 \
+        --kernel-grad xla patches
 """
 from __future__ import annotations
 
@@ -27,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import jax
 
 import envs
-from jaxrl_stack import agents
+from jaxrl_stack import agents, networks
 from jaxrl_stack.config import ConfigError, parse_overrides, resolve
 from jaxrl_stack.train import Runner
 from timing import training_chunks
@@ -94,6 +97,8 @@ def main():
     p.add_argument("--env-only", action="store_true")
     p.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
                    help="also time the training program with these options (repeatable)")
+    p.add_argument("--kernel-grad", nargs="+", default=["auto"], choices=networks.KERNEL_GRADS,
+                   help="networks.kernel_grad modes to time each training program with (default auto)")
     args, rest = p.parse_known_args()
     overrides = parse_overrides(rest)
     for v in args.variant:
@@ -109,8 +114,9 @@ def main():
             args.num_envs = [resolve(args.env, args.agent, 0, overrides, profile=args.preset).train.num_envs]
         runs = {n: [resolve(args.env, args.agent, 0, dict(overrides, **{"train.num_envs": n}, **variant),
                             profile=args.preset) for variant in variants] for n in args.num_envs}
-        runners = {n: [[timed_runner(run, args.steps, k) for k in args.seeds] for run in rs]
-                   for n, rs in runs.items()} if not args.env_only else {}
+        # One program per kernel-grad mode: the mode is read when a program is traced.
+        runners = {n: [[{g: timed_runner(run, args.steps, k) for g in args.kernel_grad} for k in args.seeds]
+                       for run in rs] for n, rs in runs.items()} if not args.env_only else {}
     except ConfigError as e:
         raise SystemExit(f"error: {e}") from None
     for n in args.num_envs:
@@ -118,15 +124,17 @@ def main():
         env_sps = env_rate(env, n, args.steps)
         for i, (variant, run) in enumerate(zip(variants, runs[n])):
             for j, seeds in enumerate(args.seeds if not args.env_only else [1]):
-                row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
-                           updates_per_step=run.train.updates_per_step,
-                           batch_size=agents.get(args.agent).batch_size(run.agent_config), variant=variant,
-                           seeds=seeds, env_sps=env_sps)
-                if not args.env_only:
-                    row.update(train_rate(runners[n][i][j]))
-                    row["train_over_env"] = row["train_sps"] / row["env_sps"]
-                    row["train_sps_per_seed"] = row["train_sps"] / seeds
-                print(json.dumps(row), flush=True)
+                for grad in args.kernel_grad if not args.env_only else ["auto"]:
+                    row = dict(env=args.env, agent=args.agent, num_envs=n, device=jax.devices()[0].device_kind,
+                               updates_per_step=run.train.updates_per_step,
+                               batch_size=agents.get(args.agent).batch_size(run.agent_config), variant=variant,
+                               seeds=seeds, kernel_grad=grad, env_sps=env_sps)
+                    if not args.env_only:
+                        networks.kernel_grad = grad
+                        row.update(train_rate(runners[n][i][j][grad]))
+                        row["train_over_env"] = row["train_sps"] / row["env_sps"]
+                        row["train_sps_per_seed"] = row["train_sps"] / seeds
+                    print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Flax modules shared by the agents."""
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, Sequence
 
 import flax.linen as nn
@@ -39,6 +40,60 @@ class MLP(nn.Module):
         return nn.Dense(self.out_dim, kernel_init=init)(x)
 
 
+KERNEL_GRADS = ("auto", "xla", "patches")
+kernel_grad = "auto"
+"""How `conv` differentiates its kernel: "xla", XLA's own backward convolution; "patches", the image
+patches (lax.conv_general_dilated_patches) contracted with the output's cotangent, one matrix product;
+"auto", patches on a CPU and XLA's elsewhere. Read when a program is traced, so a benchmark can set it
+between two programs. Why: inside a loop body (the scan of the training program) XLA:CPU runs the
+kernel's backward convolution tens of times slower than outside one (jax-ml/jax#12868), and the
+training program runs every update inside one; a matrix product does not slow down there. The input's
+gradient is XLA's either way."""
+
+_NHWC = ("NHWC", "HWIO", "NHWC")
+
+
+def conv(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None, dimension_numbers=None,
+         feature_group_count=1, batch_group_count=1, precision=None, preferred_element_type=None):
+    """lax.conv_general_dilated, whose kernel gradient follows `kernel_grad` (flax's nn.Conv takes it as
+    `conv_general_dilated`). The patches form covers ungrouped, undilated 2-D NHWC convolutions, those of
+    this module; any other goes to XLA's."""
+    plain = functools.partial(jax.lax.conv_general_dilated, window_strides=window_strides, padding=padding,
+                              lhs_dilation=lhs_dilation, rhs_dilation=rhs_dilation,
+                              dimension_numbers=dimension_numbers, feature_group_count=feature_group_count,
+                              batch_group_count=batch_group_count, precision=precision,
+                              preferred_element_type=preferred_element_type)
+    if kernel_grad not in KERNEL_GRADS:
+        raise ValueError(f"networks.kernel_grad={kernel_grad!r} is not valid; valid: {', '.join(KERNEL_GRADS)}")
+    patches = kernel_grad == "patches" or (kernel_grad == "auto" and jax.default_backend() == "cpu")
+    simple = (lhs.ndim == 4 and feature_group_count == 1 and batch_group_count == 1
+              and all(d in (None, 1) for d in tuple(lhs_dilation or ()) + tuple(rhs_dilation or ()))
+              and jax.lax.conv_dimension_numbers(lhs.shape, rhs.shape, dimension_numbers)
+              == jax.lax.conv_dimension_numbers(lhs.shape, rhs.shape, _NHWC))
+    if not (patches and simple):
+        return plain(lhs, rhs)
+
+    @jax.custom_vjp
+    def f(lhs, rhs):
+        return plain(lhs, rhs)
+
+    def forward(lhs, rhs):
+        return plain(lhs, rhs), (lhs, rhs)
+
+    def backward(residuals, g):
+        lhs, rhs = residuals
+        d_lhs = jax.vjp(lambda x: plain(x, rhs), lhs)[1](g)[0]
+        kh, kw, c_in, c_out = rhs.shape
+        cols = jax.lax.conv_general_dilated_patches(lhs, (kh, kw), window_strides, padding,
+                                                    dimension_numbers=_NHWC, precision=precision)
+        d_rhs = jnp.einsum("nyxp,nyxo->po", cols, g.astype(cols.dtype), precision=precision)
+        d_rhs = d_rhs.reshape(c_in, kh, kw, c_out).transpose(1, 2, 0, 3)  # patches: channel-major
+        return d_lhs, d_rhs.astype(rhs.dtype)
+
+    f.defvjp(forward, backward)
+    return f(lhs, rhs)
+
+
 def _conv_levels(size: int) -> int:
     """Stride-2 stages that take a square image of `size` down to 4x4."""
     levels = max(0, (size // 4).bit_length() - 1)
@@ -70,9 +125,10 @@ class ConvEncoder(nn.Module):
         for i in range(_conv_levels(image[0])):
             kernel = (5, 5) if i == 0 else (3, 3)
             x = nn.Conv(self.base_depth * 2 ** min(i, 3), kernel, strides=2, padding="SAME",
-                        kernel_init=self.kernel_init, dtype=self.dtype)(x)
+                        kernel_init=self.kernel_init, dtype=self.dtype, conv_general_dilated=conv)(x)
             x = nn.leaky_relu(x, self.negative_slope)
-        x = nn.Conv(self.features, (4, 4), padding="VALID", kernel_init=self.kernel_init, dtype=self.dtype)(x)
+        x = nn.Conv(self.features, (4, 4), padding="VALID", kernel_init=self.kernel_init, dtype=self.dtype,
+                    conv_general_dilated=conv)(x)
         x = nn.leaky_relu(x, self.negative_slope)
         return x.reshape(lead + (self.features,)).astype(jnp.float32)
 
@@ -115,9 +171,10 @@ class SpatialSoftmaxEncoder(nn.Module):
         x = x.reshape((-1,) + image)
         for kernel, stride in (((5, 5), 2), ((3, 3), 1), ((3, 3), 1)):
             x = nn.Conv(self.base_depth, kernel, strides=stride, padding="SAME", kernel_init=self.kernel_init,
-                        dtype=self.dtype)(x)
+                        dtype=self.dtype, conv_general_dilated=conv)(x)
             x = nn.leaky_relu(x, self.negative_slope)
-        maps = nn.Conv(self.features // 2, (1, 1), kernel_init=self.kernel_init, dtype=self.dtype)(x)
+        maps = nn.Conv(self.features // 2, (1, 1), kernel_init=self.kernel_init, dtype=self.dtype,
+                       conv_general_dilated=conv)(x)
         log_temperature = self.param("log_temperature", nn.initializers.zeros, ())
         points = spatial_softmax(maps.astype(jnp.float32), jnp.exp(log_temperature))
         return points.reshape(lead + (self.features,))
@@ -174,7 +231,7 @@ class SubpixelConvTranspose(nn.Module):
         w = padded[taps[:, :, None, None], taps[None, None, :, :]]  # [a_y, p_y, a_x, p_x, in, out]
         n = hi - lo + 1
         w = w.transpose(0, 2, 4, 1, 3, 5).reshape(n, n, x.shape[-1], 4 * self.features)
-        y = jax.lax.conv_general_dilated(x, w, (1, 1), [(-lo, hi)] * 2, dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        y = conv(x, w, (1, 1), [(-lo, hi)] * 2, dimension_numbers=_NHWC)
         b, h, wd = y.shape[:3]
         y = y.reshape(b, h, wd, 2, 2, self.features).transpose(0, 1, 3, 2, 4, 5)
         return y.reshape(b, 2 * h, 2 * wd, self.features) + bias
