@@ -83,7 +83,7 @@ def probe(run, data, test_envs: int, updates: int, seed: int = 0):
     train = slice(0, pixels.shape[1] - test_envs)
     flat = lambda x: jnp.asarray(x[:, train].reshape((-1,) + x.shape[2:]))  # noqa: E731
     train_pixels, train_states = flat(pixels), flat(states)
-    rows = jax.random.randint(jax.random.PRNGKey(seed + 7), (updates, batch_size), 0, train_pixels.shape[0])
+    draws = jax.random.randint(jax.random.PRNGKey(seed + 7), (updates, batch_size), 0, train_pixels.shape[0])
 
     @jax.jit
     def fit(agent, train_pixels, train_states, index, key):  # the frames as arguments, not as constants
@@ -92,9 +92,9 @@ def probe(run, data, test_envs: int, updates: int, seed: int = 0):
         return dagger.update(agent, batch, key)
 
     keys = jax.random.split(jax.random.PRNGKey(seed + 8), updates)
-    agent, metrics = jax.block_until_ready(fit(agent, train_pixels, train_states, rows[0], keys[0]))
+    agent, metrics = jax.block_until_ready(fit(agent, train_pixels, train_states, draws[0], keys[0]))
     t0 = time.perf_counter()
-    for index, key in zip(rows[1:], keys[1:]):
+    for index, key in zip(draws[1:], keys[1:]):
         agent, metrics = fit(agent, train_pixels, train_states, index, key)
     jax.block_until_ready(agent)
     fit_s = time.perf_counter() - t0  # the updates after the first, which compiles
