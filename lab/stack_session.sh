@@ -58,6 +58,9 @@
 #                    spatial_softmax; its update of 512 images costs 2.5x the default's on a CPU, so give it more time)
 #   dagger_pixels_sac_aux:S the dagger_pixels_sac job whose encoder also regresses the state (--agent.state_loss 1)
 #   dagger_pixels_sac_ss_aux:S the dagger_pixels_sac_ss job with that auxiliary loss (--agent.state_loss 1)
+#   dagger_pixels_sac_q:S the dagger_pixels_sac job climbing the teacher's critic too (--agent.q_weight 2.5)
+#   dagger_pixels_sac_f2_q:S the dagger_pixels_sac_f2 job climbing the teacher's critic too (--agent.q_weight 2.5)
+#   dagger_pixels_sac_f2_q10:S the same at ten times the imitation loss's weight (--agent.q_weight 10)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's
@@ -154,6 +157,12 @@ for job in "${jobs[@]}"; do
                                  --agent.state_loss 1) ;;
     dagger_pixels_sac_ss_aux) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher"
                                     --agent.encoder spatial_softmax --agent.state_loss 1) ;;
+    dagger_pixels_sac_q) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher"
+                               --agent.q_weight 2.5) ;;
+    dagger_pixels_sac_f2_q) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher"
+                                  --env.frames 2 --agent.q_weight 2.5) ;;
+    dagger_pixels_sac_f2_q10) args=(--env stack_pixels --agent dagger --preset gpu --agent.teacher "$teacher"
+                                    --env.frames 2 --agent.q_weight 10) ;;
     slac) args=(--env stack_pixels --agent slac --preset gpu) ;;
     slac_n3) args=(--env stack_pixels --agent slac --preset gpu --agent.n_step 3) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64

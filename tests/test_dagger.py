@@ -348,3 +348,53 @@ def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):
     assert resolve("stack", "dagger", 0, {"agent.teacher": str(sweep / "seed_1")}, profile=None).agent == "dagger"
     (sweep / "seed_2").mkdir()
     assert "is not a seed of the run" in refused(sweep / "seed_2")  # the sweep's seeds are 0 and 1
+
+
+def test_q_weight_climbs_the_sac_teachers_critic(tmp_path, stack_states):
+    # With q_weight the loss subtracts the teacher's min Q of the policy's action over the batch's mean |Q|
+    # (TD3+BC's form), so updates end at a higher value of the teacher's critic than imitation alone.
+    from jaxrl_stack.agents import sac
+
+    teacher = _sac_teacher(tmp_path / "sac", stack_states * 1.2)
+    spec = envs.spec(envs.make("stack"))
+    states = stack_states[:16]
+    batch = {"obs": states[None], "mask": jnp.ones((1, 16))}
+
+    def run(q_weight, updates=40):
+        cfg = dagger.Config(hidden=(32,), batch_size=16, noise=0.0, lr=3e-3, teacher=str(tmp_path / "sac"),
+                            q_weight=q_weight)
+        state = dagger.init(jax.random.PRNGKey(0), spec, cfg)
+        for i in range(updates):
+            state, metrics = update(state, batch, jax.random.PRNGKey(i))
+        return state, metrics
+
+    imitation, m0 = run(0.0)
+    assert imitation.teacher.critic is None and "q_policy" not in m0
+    climbing, m1 = run(2.5)
+    assert climbing.teacher.critic is not None
+    # The loss itself: the imitation part minus the scaled value, by hand from sac's critic.
+    inputs = dagger.policy_input(climbing, states)
+    labels = dagger.labels(climbing, states)
+    total, (action, imitation_part, _, value) = dagger.loss(climbing.policy, climbing, inputs, labels, jnp.ones(16),
+                                                             None, states)
+    q1, q2 = sac.critic_network(teacher.config).apply(
+        teacher.critic, sac.features(teacher.config, climbing.teacher.obs_stats, states), action)
+    q = np.minimum(np.asarray(q1), np.asarray(q2))
+    np.testing.assert_allclose(value, q.mean(), rtol=1e-5)
+    np.testing.assert_allclose(total, imitation_part - 2.5 * q.mean() / np.abs(q).mean(), rtol=1e-5)
+
+    def value_of(state):
+        act_ = jnp.tanh(dagger.network(state.config, spec).apply(state.policy, dagger.policy_input(state, states)))
+        return float(jnp.mean(dagger.teacher_value(climbing.teacher, states, act_)))
+
+    assert value_of(climbing) > value_of(imitation) + 1e-3
+    np.testing.assert_allclose(m1["q_policy"], value_of(climbing), rtol=0.2, atol=0.05)  # before the last step
+    assert float(m1["imitation_loss"]) > float(m0["imitation_loss"])  # it trades imitation for value
+
+
+def test_q_weight_without_a_critic_is_a_one_line_error():
+    for value, reason in (("1", "needs a critic"), ("-1", "a number >= 0")):
+        with pytest.raises(ConfigError) as e:
+            resolve("stack", "dagger", 0, {"agent.q_weight": value}, profile=None)
+        message = str(e.value)
+        assert "\n" not in message and "agent.q_weight=" in message and reason in message

@@ -40,6 +40,14 @@ standardised state of the same frames, weighted by `state_loss` against the imit
 simulator's state teaches the encoder where the objects and the gripper are, as the auxiliary targets of
 asymmetric actor-critic (Pinto et al. 2017). Acting never reads the head or the state.
 
+With `q_weight` > 0 (a sac teacher only) the policy also climbs the teacher's critic: the loss is the
+imitation loss minus q_weight * min(Q1, Q2)(state, policy's action) / mean |Q|, the mean over the batch
+and not differentiated, as TD3+BC's actor (Fujimoto and Gu 2021, whose weight is 2.5). The critic reads
+the simulator's state, so this is the actor step of an asymmetric actor-critic (Pinto et al. 2017) whose
+critic is frozen at the teacher's. Where the images leave the state uncertain, the squared error pulls the
+policy to the mean of the teacher's actions over the states they fit; the critic instead says which of
+the action's errors cost return there, such as the gripper's timing against a centimetre of reach.
+
 Exploration (`noise`) adds Gaussian noise to the policy's action while training, which widens the
 states the oracle labels. Evaluation acts with the policy alone.
 
@@ -113,6 +121,10 @@ class Config:
     some of them loses, for example the objects' velocities (13-18, 26-31, 39-44), which one camera frame
     does not show. The state policy only: () on stack_pixels."""
 
+    q_weight: float = 0.0
+    """With a sac teacher: weight of its critic's value of the policy's action, normalised by the batch's
+    mean |Q|, subtracted from the loss (TD3+BC's form; 2.5 there); 0: imitation alone."""
+
     teacher: str = "oracle"
     """Who labels the states: "oracle" (the scripted stacking oracle), or the folder of a `sac` run on the
     stack env (config.json and checkpoint/; a sweep's seed_N folder works), whose deterministic action is
@@ -145,6 +157,12 @@ class Config:
         if isinstance(self.state_loss, bool) or not isinstance(self.state_loss, (int, float)) \
                 or not self.state_loss >= 0:
             raise ValueError(f"agent.state_loss={self.state_loss!r} is not valid; valid choices: a number >= 0")
+        if isinstance(self.q_weight, bool) or not isinstance(self.q_weight, (int, float)) \
+                or not self.q_weight >= 0:
+            raise ValueError(f"agent.q_weight={self.q_weight!r} is not valid; valid choices: a number >= 0")
+        if self.q_weight > 0 and self.teacher == "oracle":
+            raise ValueError(f"agent.q_weight={self.q_weight!r} needs a critic, which the oracle has not; valid "
+                             "choices: 0, or agent.teacher the folder of a sac run on the stack env")
         if not self.noise >= 0:
             raise ValueError(f"agent.noise={self.noise!r} is not valid; valid choices: a number >= 0")
 
@@ -156,7 +174,8 @@ class AgentState:
     step: jax.Array
     obs_stats: Any  # sac's running statistics of the state with obs_norm (or state_loss on pixels), else None
     average: Any  # the moving average of `policy` that acts, with ema_decay > 0, else None
-    teacher: Any  # the sac teacher's state (actor and observation statistics only) with a teacher folder, else None
+    teacher: Any  # the sac teacher's state with a teacher folder (actor and observation statistics; the critic
+    # too with q_weight > 0), else None
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
@@ -210,7 +229,7 @@ def teacher_spec(spec):
 
 
 @functools.lru_cache(maxsize=8)
-def _load_teacher(folder: str, spec):
+def _load_teacher(folder: str, spec, critic: bool):
     from jaxrl_stack import checkpoint
     from jaxrl_stack.config import ConfigError, load_run_config
 
@@ -230,15 +249,22 @@ def _load_teacher(folder: str, spec):
     with jax.ensure_compile_time_eval():  # concrete arrays, also when init is traced
         template = sac.init(jax.random.PRNGKey(0), spec, run.agent_config)
         restored = checkpoint.restore(path, template)
-    # Acting reads the actor and the observation statistics only.
-    return jax.tree.map(np.asarray, restored.replace(critic=None, target_critic=None, actor_opt=None,
-                                                     critic_opt=None, alpha_opt=None))
+    # Labels read the actor and the observation statistics only; q_weight reads the critic as well.
+    return jax.tree.map(np.asarray, restored.replace(critic=restored.critic if critic else None, target_critic=None,
+                                                     actor_opt=None, critic_opt=None, alpha_opt=None))
 
 
-def load_teacher(folder: str, spec):
-    """The sac agent state saved in `folder`, for a stack env of `spec`: a one-line ValueError for a folder
-    that holds no such agent."""
-    return _load_teacher(str(folder), teacher_spec(spec))
+def load_teacher(folder: str, spec, critic: bool = False):
+    """The sac agent state saved in `folder`, for a stack env of `spec`, with its critic when `critic`: a
+    one-line ValueError for a folder that holds no such agent."""
+    return _load_teacher(str(folder), teacher_spec(spec), bool(critic))
+
+
+def teacher_value(teacher, states, actions):
+    """min(Q1, Q2) of the sac teacher's critics at stack states [B, D] and actions [B, 5]."""
+    critic = sac.critic_network(teacher.config)
+    q1, q2 = critic.apply(teacher.critic, sac.features(teacher.config, teacher.obs_stats, states), actions)
+    return jnp.minimum(q1, q2)
 
 
 def labels(state: AgentState, states):
@@ -268,7 +294,7 @@ def init(key, spec, config: Config) -> AgentState:
     else:
         example = jnp.zeros((1, size))
         stats = sac.init_stats(config, size)
-    teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec)
+    teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec, config.q_weight > 0)
     params = net.init(key, example, True) if config.state_loss > 0 else net.init(key, example)
     return AgentState(policy=params, opt=optimizer(config).init(params), step=jnp.zeros((), jnp.int32),
                       obs_stats=stats, average=params if config.ema_decay > 0 else None, teacher=teacher,
@@ -288,10 +314,11 @@ def act(state: AgentState, carry, obs, first, key, explore: bool):
     return action, carry
 
 
-def loss(params, state: AgentState, inputs, labels, weight, state_targets=None):
+def loss(params, state: AgentState, inputs, labels, weight, state_targets=None, states=None):
     """Weighted mean over the batch of the squared error between tanh(policy) and the teacher's actions;
-    with state_targets (state_loss > 0), plus state_loss times that of the state head against them. Returns
-    the total and (action, the imitation part, the state part)."""
+    with state_targets (state_loss > 0), plus state_loss times that of the state head against them; with
+    states (q_weight > 0), minus q_weight times the teacher's min Q of the action there over the batch's
+    mean |Q|. Returns the total and (action, the imitation part, the state part, the mean Q)."""
     net = network(state.config, state.spec)
     total = jnp.maximum(jnp.sum(weight), 1.0)
     if state_targets is None:
@@ -301,7 +328,13 @@ def loss(params, state: AgentState, inputs, labels, weight, state_targets=None):
         state_err = jnp.sum(weight * jnp.sum((predicted - state_targets) ** 2, -1)) / total
     action = jnp.tanh(pre)
     imitation = jnp.sum(weight * jnp.sum((action - labels) ** 2, -1)) / total
-    return imitation + state.config.state_loss * state_err, (action, imitation, state_err)
+    value, objective = jnp.zeros(()), imitation + state.config.state_loss * state_err
+    if states is not None:
+        q = teacher_value(state.teacher, states, action)
+        value = jnp.sum(weight * q) / total
+        scale = jax.lax.stop_gradient(jnp.maximum(jnp.sum(weight * jnp.abs(q)) / total, 1e-6))
+        objective = objective - state.config.q_weight * value / scale
+    return objective, (action, imitation, state_err, value)
 
 
 def update(state: AgentState, batch, key):
@@ -314,8 +347,8 @@ def update(state: AgentState, batch, key):
     state = state.replace(obs_stats=sac.update_stats(state.obs_stats, states, weight))
     inputs = policy_input(state, obs, key if state.spec.has_pixels else None)
     state_targets = sac.normalize(state.obs_stats, states) if cfg.state_loss > 0 else None
-    (_, (action, value, state_err)), grads = jax.value_and_grad(loss, has_aux=True)(
-        state.policy, state, inputs, targets, weight, state_targets)
+    (_, (action, value, state_err, q)), grads = jax.value_and_grad(loss, has_aux=True)(
+        state.policy, state, inputs, targets, weight, state_targets, states if cfg.q_weight > 0 else None)
     updates, opt = optimizer(cfg).update(grads, state.opt, state.policy)
     agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(targets[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
     policy = optax.apply_updates(state.policy, updates)
@@ -324,6 +357,10 @@ def update(state: AgentState, batch, key):
     metrics = dict(imitation_loss=value, gripper_agreement=agree, grad_norm=optax.tree.norm(grads))
     if cfg.state_loss > 0:
         metrics["state_loss"] = state_err
+    if cfg.q_weight > 0:  # the critic's value of the policy's action, and how far below the teacher's own it is
+        metrics["q_policy"] = q
+        metrics["q_gap"] = jnp.sum(weight * teacher_value(state.teacher, states, targets)) / \
+            jnp.maximum(jnp.sum(weight), 1.0) - q
     return state, metrics
 
 
