@@ -10,6 +10,7 @@
     jaxrl-stack eval --run-dir runs/x [--episodes 50] [--env.triplet 3] [--json] [--video]
     jaxrl-stack eval --run-dir runs/sweep/seed_2    # one seed of a sweep
     jaxrl-stack eval --run-dir runs/sweep --json    # every seed of a sweep, one vmapped program, a line each
+    jaxrl-stack eval --run-dir runs/x --sampled     # the exploring policy too, beside the deterministic one
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -95,6 +96,8 @@ def _parser():
     e.add_argument("--run-dir", required=True, help="a training run's folder, or one seed's of a sweep (D/seed_N)")
     e.add_argument("--episodes", type=int, default=10, help="evaluation episodes, run in parallel envs")
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    e.add_argument("--sampled", action="store_true",
+                   help="also evaluate the exploring policy (sac's sampled actions, dagger's noise), on as many episodes")
     e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode; a pixel agent's "
                    "own input follows the cameras on the right")
     e.add_argument("--video-size", type=int, default=256)
@@ -254,7 +257,8 @@ def _eval(args, rest):
     from jaxrl_stack.train import Runner
 
     # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
-    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), seeds=seeds)
+    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0, eval_sampled=args.sampled)),
+                    seeds=seeds)
     if seeds:  # each seed's key is the one its own folder's evaluation uses
         state = jax.tree.map(lambda *x: np.stack(x), *states)
         key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) + 20_000)
@@ -263,6 +267,10 @@ def _eval(args, rest):
     out = jax.device_get(runner.evaluate(state, key))
     results = [_eval_result(jax.tree.map(lambda x: x[i], out) if seeds else out, args.episodes)
                for i in range(len(folders))]
+    if args.sampled:
+        for i, result in enumerate(results):
+            result["sampled"] = _eval_result(jax.tree.map(lambda x: x[i], out) if seeds else out, args.episodes,
+                                             "_sampled")
     if args.video:
         from jaxrl_stack.train import evaluation_env
         from jaxrl_stack.video import record
@@ -285,9 +293,12 @@ def _eval(args, rest):
     for seed, result in zip(seed_list, results):
         if seeds:
             print(f"  seed {seed}")
-        if "success_rate" in result:
-            print(f"  success  {100 * result['success_rate']:.1f} % ± {100 * result['success_std']:.1f}")
-        print(f"  return   {result['return_mean']:.2f} ± {result['return_std']:.2f}")
+        for r, policy in ((result, ""), (result.get("sampled"), " (sampled)")):
+            if r is None:
+                continue
+            if "success_rate" in r:
+                print(f"  success{policy}  {100 * r['success_rate']:.1f} % ± {100 * r['success_std']:.1f}")
+            print(f"  return{policy}   {r['return_mean']:.2f} ± {r['return_std']:.2f}")
     if seeds:  # the spread over seeds of each seed's mean
         print(f"  over the {seeds} seeds (mean ± std of their means)")
         for name, label, scale in (("success_rate", "success ", 100.0), ("return_mean", "return  ", 1.0)):
@@ -319,11 +330,13 @@ def eval_config(run_dir: Path, overrides: dict, episodes: int):
     return run, 0 if seed_folder else int(saved.get("seeds") or 0)
 
 
-def _eval_result(out, episodes: int) -> dict:
-    """One run's evaluation outputs as eval's result: return and, where the env has it, success."""
-    result = dict(episodes=episodes, return_mean=float(out["eval_return"]), return_std=float(out["eval_return_std"]))
-    if "eval_success" in out:
-        p = float(out["eval_success"])
+def _eval_result(out, episodes: int, suffix: str = "") -> dict:
+    """One run's evaluation outputs as eval's result: return and, where the env has it, success; of the
+    deterministic policy, or with suffix "_sampled" of the exploring one."""
+    result = dict(episodes=episodes, return_mean=float(out[f"eval_return{suffix}"]),
+                  return_std=float(out[f"eval_return{suffix}_std"]))
+    if f"eval_success{suffix}" in out:
+        p = float(out[f"eval_success{suffix}"])
         # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
         result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
     return result

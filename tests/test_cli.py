@@ -159,6 +159,14 @@ def test_train_and_eval_end_to_end(tmp_path, capsys):
     assert {k: used[k] for k in ("env", "agent", "seed", "agent_config")} == \
         {k: saved[k] for k in ("env", "agent", "seed", "agent_config")}
     assert ev["return_std"] >= 0 and "success_rate" not in ev  # toy_point has no success metric
+    # --sampled adds the exploring policy's episodes and leaves the deterministic ones as they were.
+    assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "4", "--env.episode_length", "7", "--json",
+                     "--sampled"]) == 0
+    both = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {k: both[k] for k in ("return_mean", "return_std")} == {k: ev[k] for k in ("return_mean", "return_std")}
+    assert both["sampled"]["episodes"] == 4 and both["sampled"]["return_mean"] != both["return_mean"]
+    assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "3", "--sampled"]) == 0
+    assert re.search(r"return \(sampled\)\s+-?\d+\.\d+ ± \d+\.\d+", capsys.readouterr().out)
 
 
 def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
