@@ -257,17 +257,20 @@ def test_pixel_training_is_one_trace(monkeypatch):
 
 
 def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_path, capsys):
-    # Trained on triplet 1's cameras, evaluated on triplet 4 from the run folder: the saved pixel agent acts on
-    # triplet 4's images (its objects' shapes), and the JSON names the one option changed.
+    # A pixel policy's run folder (its config.json and checkpoint/, as training leaves them) for triplet 1's
+    # cameras, evaluated on triplet 4: the saved pixel agent acts on triplet 4's images (its objects' shapes), and
+    # the JSON names the one option changed.
     import json
 
+    from jaxrl_stack import checkpoint
+
+    run = resolve("stack_pixels", "dagger", 0, {"env.size": "8", "env.episode_steps": "6", "agent.base_depth": "4",
+                                                "agent.feature_size": "8", "agent.hidden": "8"}, profile="cpu")
     run_dir = tmp_path / "run"
-    assert cli.main(["train", "--env", "stack_pixels", "--agent", "dagger", "--preset", "cpu", "--run-dir", str(run_dir),
-                     "--no-progress", "--env.size", "8", "--env.episode_steps", "6", "--num-envs", "2",
-                     "--total-steps", "24", "--train.warmup_steps", "12", "--train.eval_every", "24",
-                     "--train.eval_episodes", "2", "--agent.base_depth", "4", "--agent.feature_size", "8",
-                     "--agent.hidden", "8", "--agent.batch_size", "8", "--train.demo_envs", "1"]) == 0
-    capsys.readouterr()
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(json.dumps(run.to_json()))
+    spec = envs.spec(envs.make("stack_pixels", **run.env_options))
+    checkpoint.save(run_dir / "checkpoint", dagger.init(jax.random.PRNGKey(5), spec, run.agent_config))
     assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "4", "--episodes", "3", "--json"]) == 0
     ev = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert ev["changed_env_options"] == {"triplet": 4} and ev["episodes"] == 3
