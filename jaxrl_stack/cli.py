@@ -265,12 +265,11 @@ def _eval(args, rest):
     else:
         state, key = states[0], jax.random.PRNGKey(run.seed + 20_000)
     out = jax.device_get(runner.evaluate(state, key))
-    results = [_eval_result(jax.tree.map(lambda x: x[i], out) if seeds else out, args.episodes)
-               for i in range(len(folders))]
+    outs = [jax.tree.map(lambda x: x[i], out) for i in range(len(folders))] if seeds else [out]
+    results = [_eval_result(o, args.episodes) for o in outs]
     if args.sampled:
-        for i, result in enumerate(results):
-            result["sampled"] = _eval_result(jax.tree.map(lambda x: x[i], out) if seeds else out, args.episodes,
-                                             "_sampled")
+        for o, result in zip(outs, results):
+            result["sampled"] = _eval_result(o, args.episodes, "_sampled")
     if args.video:
         from jaxrl_stack.train import evaluation_env
         from jaxrl_stack.video import record

@@ -60,7 +60,7 @@
 #   dagger_pixels_sac_ss_aux:S the dagger_pixels_sac_ss job with that auxiliary loss (--agent.state_loss 1)
 #   dagger_pixels_sac_q:S the dagger_pixels_sac job climbing the teacher's critic too (--agent.q_weight 2.5)
 #   dagger_pixels_sac_f2_q:S the dagger_pixels_sac_f2 job climbing the teacher's critic too (--agent.q_weight 2.5)
-#   dagger_pixels_sac_f2_q10:S the same at ten times the imitation loss's weight (--agent.q_weight 10)
+#   dagger_pixels_sac_f2_q10:S the same with four times that weight (--agent.q_weight 10)
 #   slac_n64:S       SLAC on the two cameras (--env stack_pixels --agent slac --preset gpu, triplet 1) at 64
 #                    envs with 8 updates per vectorised step, an eighth of the preset's updates per env step,
 #                    64k env steps of random actions, then 10k model pre-training steps, the sac preset's

@@ -350,7 +350,8 @@ def update(state: AgentState, batch, key):
     (_, (action, value, state_err, q)), grads = jax.value_and_grad(loss, has_aux=True)(
         state.policy, state, inputs, targets, weight, state_targets, states if cfg.q_weight > 0 else None)
     updates, opt = optimizer(cfg).update(grads, state.opt, state.policy)
-    agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(targets[:, 4]))) / jnp.maximum(jnp.sum(weight), 1.0)
+    rows = jnp.maximum(jnp.sum(weight), 1.0)
+    agree = jnp.sum(weight * (jnp.sign(action[:, 4]) == jnp.sign(targets[:, 4]))) / rows
     policy = optax.apply_updates(state.policy, updates)
     average = None if state.average is None else optax.incremental_update(policy, state.average, 1 - cfg.ema_decay)
     state = state.replace(policy=policy, average=average, opt=opt, step=state.step + 1)
@@ -359,8 +360,7 @@ def update(state: AgentState, batch, key):
         metrics["state_loss"] = state_err
     if cfg.q_weight > 0:  # the critic's value of the policy's action, and how far below the teacher's own it is
         metrics["q_policy"] = q
-        metrics["q_gap"] = jnp.sum(weight * teacher_value(state.teacher, states, targets)) / \
-            jnp.maximum(jnp.sum(weight), 1.0) - q
+        metrics["q_gap"] = jnp.sum(weight * teacher_value(state.teacher, states, targets)) / rows - q
     return state, metrics
 
 
