@@ -11,6 +11,8 @@
     jaxrl-stack eval --run-dir runs/sweep/seed_2    # one seed of a sweep
     jaxrl-stack eval --run-dir runs/sweep --json    # every seed of a sweep, one vmapped program, a line each
     jaxrl-stack eval --run-dir runs/x --sampled     # the exploring policy too, beside the deterministic one
+    jaxrl-stack eval --run-dir runs/sweep --ensemble        # one policy: the mean action of the sweep's seeds
+    jaxrl-stack eval --run-dir runs/x --ensemble runs/y    # the same of two runs' policies
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -98,6 +100,9 @@ def _parser():
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate the exploring policy (sac's sampled actions, dagger's noise), on as many episodes")
+    e.add_argument("--ensemble", nargs="*", default=None, metavar="RUN_DIR",
+                   help="act with the mean action of the run's policy (every seed's, for a sweep) and these runs' "
+                        "(the same agent, env and env options): alone, a sweep's seeds")
     e.add_argument("--video", action="store_true", help="write video.mp4 (or .gif) of one episode; a pixel agent's "
                    "own input follows the cameras on the right")
     e.add_argument("--video-size", type=int, default=256)
@@ -243,6 +248,8 @@ def _eval(args, rest):
     run_dir = Path(args.run_dir)
     run, seeds = eval_config(run_dir, overrides, args.episodes)
     changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
+    if args.ensemble is not None:
+        return _eval_ensemble(args, run_dir, run, overrides, changed)
     if seeds and args.video:
         raise ConfigError(f"--video records one run; {run_dir} is a sweep: give one seed, --run-dir {run_dir / 'seed_N'}")
     from jaxrl_stack import loggers
@@ -270,16 +277,8 @@ def _eval(args, rest):
     if args.sampled:
         for o, result in zip(outs, results):
             result["sampled"] = _eval_result(o, args.episodes, "_sampled")
-    if args.video:
-        from jaxrl_stack.train import evaluation_env
-        from jaxrl_stack.video import record
-
-        # From the task's own starts, as the evaluation: not from a training curriculum's.
-        seed = run.seed if args.video_seed is None else args.video_seed
-        path, score = record(evaluation_env(run), runner.agent, state, run_dir, size=args.video_size, seed=seed)
-        results[0].update(video=str(path), video_seed=seed, video_return=score["return"])
-        if "success" in score:
-            results[0]["video_success"] = score["success"]
+    if args.video:  # from the task's own starts, as the evaluation: not from a training curriculum's
+        _record_video(args, run, runner.agent, state, run_dir, results[0])
     if args.json:
         for folder, seed, result in zip(folders, seed_list, results):
             config = dict(run.to_json(), seed=seed)
@@ -292,12 +291,7 @@ def _eval(args, rest):
     for seed, result in zip(seed_list, results):
         if seeds:
             print(f"  seed {seed}")
-        for r, policy in ((result, ""), (result.get("sampled"), " (sampled)")):
-            if r is None:
-                continue
-            if "success_rate" in r:
-                print(f"  success{policy}  {100 * r['success_rate']:.1f} % ± {100 * r['success_std']:.1f}")
-            print(f"  return{policy}   {r['return_mean']:.2f} ± {r['return_std']:.2f}")
+        _print_result(result)
     if seeds:  # the spread over seeds of each seed's mean
         print(f"  over the {seeds} seeds (mean ± std of their means)")
         for name, label, scale in (("success_rate", "success ", 100.0), ("return_mean", "return  ", 1.0)):
@@ -305,9 +299,95 @@ def _eval(args, rest):
                 v = np.array([r[name] for r in results]) * scale
                 print(f"  {label} {v.mean():.2f}{' %' if scale > 1 else ''} ± {v.std():.2f}")
     if args.video:
-        r = results[0]
-        print(f"  video    {r['video']} (seed {r['video_seed']}: return {r['video_return']:.2f}"
-              + (f", {'success' if r['video_success'] else 'no success'}" if "video_success" in r else "") + ")")
+        _print_video(results[0])
+    return 0
+
+
+def _print_result(result: dict):
+    for r, policy in ((result, ""), (result.get("sampled"), " (sampled)")):
+        if r is None:
+            continue
+        if "success_rate" in r:
+            print(f"  success{policy}  {100 * r['success_rate']:.1f} % ± {100 * r['success_std']:.1f}")
+        print(f"  return{policy}   {r['return_mean']:.2f} ± {r['return_std']:.2f}")
+
+
+def _print_video(r: dict):
+    print(f"  video    {r['video']} (seed {r['video_seed']}: return {r['video_return']:.2f}"
+          + (f", {'success' if r['video_success'] else 'no success'}" if "video_success" in r else "") + ")")
+
+
+def _record_video(args, run, module, state, run_dir, result: dict):
+    """eval --video: one episode from the task's own starts, as the evaluation's, into run_dir."""
+    from jaxrl_stack.train import evaluation_env
+    from jaxrl_stack.video import record
+
+    seed = run.seed if args.video_seed is None else args.video_seed
+    path, score = record(evaluation_env(run), module, state, run_dir, size=args.video_size, seed=seed)
+    result.update(video=str(path), video_seed=seed, video_return=score["return"])
+    if "success" in score:
+        result["video_success"] = score["success"]
+
+
+def ensemble_members(run_dir: Path, extra, run, overrides: dict, episodes: int) -> list:
+    """The policy folders of `eval --run-dir run_dir --ensemble *extra`: each seed's of a sweep, a run's own
+    otherwise, with the RunConfig each restores with. A member trained with another agent, env or env
+    options than run_dir's (once the same overrides apply) is a one-line ConfigError."""
+    from jaxrl_stack import loggers
+
+    members = []
+    for folder in [run_dir, *map(Path, extra)]:
+        member, seeds = eval_config(folder, overrides, episodes)
+        for name, theirs, ours in (("agent", member.agent, run.agent), ("env", member.env, run.env),
+                                   ("env options", member.env_options, run.env_options)):
+            if theirs != ours:
+                if name == "env options":
+                    differ = sorted(k for k in ours if theirs.get(k) != ours[k])
+                    theirs, ours = ({k: o[k] for k in differ} for o in (theirs, ours))
+                raise ConfigError(f"--ensemble {folder}: its {name} {theirs}, against {ours} in {run_dir}; valid "
+                                  f"members: runs of the same agent on the same env with the same env options")
+        seed_list = list(range(member.seed, member.seed + seeds)) if seeds else None
+        members += [(f, member) for f in loggers.seed_folders(folder, seed_list)]
+    if len(members) < 2:
+        raise ConfigError(f"--ensemble needs at least two policies and {run_dir} holds one; valid choices: a sweep's "
+                          "folder, or more run folders after --ensemble")
+    return members
+
+
+def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> int:
+    """eval --ensemble: the mean action of every member's policy, on the evaluation episodes of run_dir's
+    run (of its first seed, for a sweep)."""
+    from jaxrl_stack import agents
+
+    if args.sampled:
+        raise ConfigError("--sampled evaluates one policy's exploration; valid choices: --sampled or --ensemble, "
+                          "not both")
+    try:
+        module = agents.ensemble(agents.get(run.agent))
+    except ValueError as e:
+        raise ConfigError(f"--ensemble with agent {run.agent}: {e}") from None
+    members = ensemble_members(run_dir, args.ensemble, run, overrides, args.episodes)
+    state = tuple(restore_checkpoints(member, [folder])[0] for folder, member in members)
+
+    import jax
+
+    from jaxrl_stack.train import Runner
+
+    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), agent=module)
+    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(run.seed + 20_000)))
+    result = _eval_result(out, args.episodes)
+    folders = [str(folder) for folder, _ in members]
+    if args.video:
+        _record_video(args, run, runner.agent, state, run_dir, result)
+    if args.json:
+        print(json.dumps(dict(result, run_dir=str(run_dir), ensemble=folders, env=run.env,
+                              changed_env_options=changed, config=run.to_json())))
+        return 0
+    print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
+          + f", the mean action of {len(folders)} policies ({', '.join(folders)}), {args.episodes} episodes:")
+    _print_result(result)
+    if args.video:
+        _print_video(result)
     return 0
 
 

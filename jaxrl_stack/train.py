@@ -40,11 +40,12 @@ class TrainingError(RuntimeError):
     """Training stopped on a bad value (NaN/inf) in the metrics."""
 
 
-def build(run: RunConfig, shard_batch=None):
+def build(run: RunConfig, shard_batch=None, module: agents.Agent | None = None):
     """(env, agent module, env spec, loop.Program) of a run; raises ConfigError before compiling anything.
-    shard_batch: loop.build's hook that splits the env and update batches over devices."""
+    shard_batch: loop.build's hook that splits the env and update batches over devices; module: the
+    Agent to build with instead of run.agent's (e.g. agents.ensemble of it)."""
     env = envs.make(run.env, **run.env_options)
-    module = agents.get(run.agent)
+    module = module or agents.get(run.agent)
     spec = env_spec(run.env, **run.env_options)  # traced once per (env, options), shared with resolve's checks
     check_replay(run.train, module, run.agent_config, spec.action_repeat)
     eval_env = None if envs.eval_options(run.env, run.env_options) == run.env_options else evaluation_env(run)
@@ -131,16 +132,17 @@ class Runner:
     row, and `run` loops over the rows with callbacks. `seeds > 0` is a vmapped sweep of seeds
     run.seed .. run.seed + seeds - 1, every step on a leading seed axis. `devices` ("all" or a count)
     local devices of every process share the run: its env batch, replay and update batch, or for a
-    sweep its seeds, are split over them (`mesh`; None on one device of one process).
+    sweep its seeds, are split over them (`mesh`; None on one device of one process). `agent` replaces
+    run.agent's Agent in the program, as `eval --ensemble` does with agents.ensemble of it.
     """
 
-    def __init__(self, run: RunConfig, seeds: int = 0, devices: int | str = 1):
+    def __init__(self, run: RunConfig, seeds: int = 0, devices: int | str = 1, agent: agents.Agent | None = None):
         self.config, self.seeds = run, seeds
-        module = agents.get(run.agent)
+        module = agent or agents.get(run.agent)
         # A device count that does not fit is a ConfigError, as a bad config is in build: before anything compiles.
         self.mesh = sharding.mesh_for(devices, run.train.num_envs, module.batch_size(run.agent_config), seeds)
         constraint = sharding.batch_constraint(self.mesh) if self.mesh is not None and not seeds else None
-        self.env, self.agent, self.spec, self.program = build(run, constraint)
+        self.env, self.agent, self.spec, self.program = build(run, constraint, module)
         p = self.program
         self.seed_list = [run.seed + i for i in range(seeds)] if seeds > 0 else None
         self.num_chunks = p.num_chunks

@@ -119,6 +119,12 @@ def _saved_run(tmp_path, env, agent, **overrides):
     return tmp_path
 
 
+def test_eval_ensemble_of_an_agent_with_memory_is_one_line(capsys, tmp_path, no_compile):
+    run_dir = _saved_run(tmp_path, "toy_point", "tdmpc")
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--ensemble", str(run_dir)])
+    assert re.search(r"--ensemble with agent tdmpc: .*without actor memory; valid agents: .*dagger.*sac", line), line
+
+
 def test_eval_refuses_bad_env_options_and_other_groups(capsys, tmp_path, no_compile):
     run_dir = _saved_run(tmp_path, "stack", "random", **{"env.episode_steps": 5})
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplet", "9"])
@@ -203,6 +209,43 @@ def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
     assert re.search(r"seed_9 is not a seed of the run in .*: its seeds are 3..4", line), line
     line = _err(capsys, ["train", "--resume", str(tmp_path / "sweep" / "seed_3")])
     assert "one seed of the sweep" in line and "--resume" in line, line
+    # --ensemble: one policy acting with the mean of the members' actions.
+    import jax
+    import numpy as np
+
+    from jaxrl_stack import agents
+
+    run = resolve("toy_point", "sac", overrides={"agent.hidden": "16", "agent.batch_size": "16",
+                                                  "env.episode_length": "10"})
+    members = cli.restore_checkpoints(run, [tmp_path / "sweep" / "seed_3", tmp_path / "sweep" / "seed_4"])
+    sac, obs, key = agents.get("sac"), jax.random.normal(jax.random.PRNGKey(1), (5, 2)), jax.random.PRNGKey(2)
+    mean, _ = agents.ensemble(sac).act(tuple(members), (), obs, np.zeros(5), key, False)
+    each = [sac.act(m, (), obs, np.zeros(5), key, False)[0] for m in members]
+    assert not np.allclose(each[0], each[1])
+    np.testing.assert_allclose(mean, (each[0] + each[1]) / 2, rtol=1e-6, atol=1e-6)
+    # The sweep's seeds as one policy, on the first seed's episodes; a policy with its own twin is that policy.
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep"), "--ensemble", "--episodes", "3",
+                     "--env.episode_length", "12", "--json"]) == 0
+    both = json.loads(capsys.readouterr().out.strip())
+    assert both["ensemble"] == [str(tmp_path / "sweep" / f"seed_{s}") for s in (3, 4)]
+    assert both["episodes"] == 3 and both["changed_env_options"] == {"episode_length": 12}
+    assert all(both["return_mean"] != x["return_mean"] for x in lines)
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "alone"), "--ensemble", str(tmp_path / "sweep" / "seed_4"),
+                     "--episodes", "3", "--env.episode_length", "12", "--json"]) == 0
+    twins = json.loads(capsys.readouterr().out.strip())
+    assert twins["return_mean"] == pytest.approx(alone["return_mean"], rel=1e-3, abs=1e-3)
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep"), "--ensemble", "--episodes", "3"]) == 0
+    assert "the mean action of 2 policies" in capsys.readouterr().out
+    # One policy, exploration, or a member trained on other options or with another agent: one line each.
+    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "alone"), "--ensemble"])
+    assert "--ensemble needs at least two policies" in line, line
+    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "sweep"), "--ensemble", "--sampled"])
+    assert "--sampled or --ensemble, not both" in line, line
+    (tmp_path / "other").mkdir()
+    other = _saved_run(tmp_path / "other", "toy_point", "sac", **{"env.episode_length": 11})
+    line = _err(capsys, ["eval", "--run-dir", str(tmp_path / "alone"), "--ensemble", str(other)])
+    assert re.search(r"--ensemble .*other: its env options \{'episode_length': 11\}, against \{'episode_length': "
+                     r"10\}.*valid members: runs of the same agent", line), line
 
 
 def test_eval_of_another_triplet_runs_the_task_without_the_training_only_options(tmp_path):

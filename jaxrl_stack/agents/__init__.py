@@ -99,3 +99,31 @@ def get(name: str) -> Agent:
     if name not in _REGISTRY:
         raise ValueError(f"unknown agent {name!r}; valid agents: {', '.join(names())}")
     return importlib.import_module(_REGISTRY[name]).AGENT
+
+
+def memoryless(agent: Agent) -> bool:
+    """Whether the agent's actor keeps no per-env memory, so that its action is a function of one observation."""
+    return agent.observe is None and agent.init_carry is no_memory
+
+
+def ensemble(agent: Agent) -> Agent:
+    """`agent` acting with the mean action of several of its trained states.
+
+    Its act takes a tuple of the members' states, each restored with its own config, and averages their
+    actions; when exploring, each member draws its own noise from its own split of the key. Everything
+    else is `agent`'s, so the loop that evaluates one state evaluates the tuple unchanged. Averaging
+    independently trained policies cancels part of each one's own imitation or fitting error. Only
+    for an agent without actor memory: a member with memory would need its own carry per env.
+    """
+    if not memoryless(agent):
+        raise ValueError("an ensemble averages the actions of agents without actor memory; valid agents: "
+                         + ", ".join(n for n in names() if memoryless(get(n))))
+
+    def act(states, carry, obs, first, key, explore):
+        import jax
+
+        keys = jax.random.split(key, len(states))
+        actions = [agent.act(state, carry, obs, first, k, explore)[0] for state, k in zip(states, keys)]
+        return sum(actions) / len(actions), carry
+
+    return dataclasses.replace(agent, act=act)
