@@ -13,6 +13,7 @@
     jaxrl-stack eval --run-dir runs/x --sampled     # the exploring policy too, beside the deterministic one
     jaxrl-stack eval --run-dir runs/sweep --ensemble        # one policy: the mean action of the sweep's seeds
     jaxrl-stack eval --run-dir runs/x --ensemble runs/y    # the same of two runs' policies
+    jaxrl-stack eval --run-dir runs/x --episode-seed 7     # another set of evaluation episodes
     jaxrl-stack list --agent sac             # every option with its default and what it does
 
 Any agent, env or training option can be overridden with --agent.NAME,
@@ -100,6 +101,9 @@ def _parser():
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     e.add_argument("--sampled", action="store_true",
                    help="also evaluate the exploring policy (sac's sampled actions, dagger's noise), on as many episodes")
+    e.add_argument("--episode-seed", type=int, default=None, metavar="S",
+                   help="draw the evaluation episodes' starts from seed S (a sweep's seed N from S + N - its first "
+                        "seed), for a further independent set; default: the run's seed, the same episodes each time")
     e.add_argument("--ensemble", nargs="*", default=None, metavar="RUN_DIR",
                    help="act with the mean action of the run's policy (every seed's, for a sweep) and these runs' "
                         "(the same agent, env and env options): alone, a sweep's seeds")
@@ -242,6 +246,8 @@ def _eval(args, rest):
         raise ConfigError(f"--episodes {args.episodes} must be >= 1")
     if args.video_size < 8:
         raise ConfigError(f"--video-size {args.video_size} must be >= 8")
+    if args.episode_seed is not None and args.episode_seed < 0:
+        raise ConfigError(f"--episode-seed {args.episode_seed} must be >= 0")
     if args.video_seed is not None and (args.video_seed < 0 or not args.video):
         raise ConfigError(f"--video-seed {args.video_seed} must be >= 0" if args.video_seed < 0
                           else "--video-seed picks the episode of --video; give --video too")
@@ -266,11 +272,12 @@ def _eval(args, rest):
     # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
     runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0, eval_sampled=args.sampled)),
                     seeds=seeds)
+    first = episode_seed(args, run)
     if seeds:  # each seed's key is the one its own folder's evaluation uses
         state = jax.tree.map(lambda *x: np.stack(x), *states)
-        key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) + 20_000)
+        key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) - run.seed + first + 20_000)
     else:
-        state, key = states[0], jax.random.PRNGKey(run.seed + 20_000)
+        state, key = states[0], jax.random.PRNGKey(first + 20_000)
     out = jax.device_get(runner.evaluate(state, key))
     outs = [jax.tree.map(lambda x: x[i], out) for i in range(len(folders))] if seeds else [out]
     results = [_eval_result(o, args.episodes) for o in outs]
@@ -283,7 +290,7 @@ def _eval(args, rest):
         for folder, seed, result in zip(folders, seed_list, results):
             config = dict(run.to_json(), seed=seed)
             print(json.dumps(dict(result, run_dir=str(folder), env=run.env, changed_env_options=changed,
-                                  config=config)))
+                                  episode_seed=seed - run.seed + first, config=config)))
         return 0
     print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
           + f" ({run_dir}), {args.episodes} episodes" + (f" per seed, seeds {seed_list[0]}..{seed_list[-1]}:"
@@ -301,6 +308,12 @@ def _eval(args, rest):
     if args.video:
         _print_video(results[0])
     return 0
+
+
+def episode_seed(args, run) -> int:
+    """The seed that eval draws its episodes' starts from, with the key PRNGKey(seed + 20,000): --episode-seed,
+    else the run's own (its first, for a sweep)."""
+    return run.seed if args.episode_seed is None else args.episode_seed
 
 
 def _print_result(result: dict):
@@ -374,14 +387,15 @@ def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> 
     from jaxrl_stack.train import Runner
 
     runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), agent=module)
-    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(run.seed + 20_000)))
+    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(episode_seed(args, run) + 20_000)))
     result = _eval_result(out, args.episodes)
     folders = [str(folder) for folder, _ in members]
     if args.video:
         _record_video(args, run, runner.agent, state, run_dir, result)
     if args.json:
         print(json.dumps(dict(result, run_dir=str(run_dir), ensemble=folders, env=run.env,
-                              changed_env_options=changed, config=run.to_json())))
+                              changed_env_options=changed, episode_seed=episode_seed(args, run),
+                              config=run.to_json())))
         return 0
     print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
           + f", the mean action of {len(folders)} policies ({', '.join(folders)}), {args.episodes} episodes:")

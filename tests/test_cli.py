@@ -54,6 +54,7 @@ def no_compile(monkeypatch):
      r"agent.n_step=9 is not valid; valid choices: an integer from 1 to agent.history_length \(8\)"),
     (["eval", "--run-dir", "runs/none", "--video", "--video-seed", "-1"], r"--video-seed -1 must be >= 0"),
     (["eval", "--run-dir", "runs/none", "--video-seed", "3"], r"--video-seed picks the episode of --video; give --video"),
+    (["eval", "--run-dir", "runs/none", "--episode-seed", "-2"], r"--episode-seed -2 must be >= 0"),
     (["train", "--env", "toy_point", "--train.demo_envs", "1"], r"train.demo_envs=1 needs the env's scripted oracle"),
     (["train", "--env", "stack", "--agent", "dagger", "--agent.teacher", "runs/none"],
      r"agent.teacher='runs/none' is not valid: no run folder runs/none.*valid choices: oracle, or the folder of a sac run"),
@@ -173,6 +174,14 @@ def test_train_and_eval_end_to_end(tmp_path, capsys):
     assert both["sampled"]["episodes"] == 4 and both["sampled"]["return_mean"] != both["return_mean"]
     assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "3", "--sampled"]) == 0
     assert re.search(r"return \(sampled\)\s+-?\d+\.\d+ ± \d+\.\d+", capsys.readouterr().out)
+    # --episode-seed: the run's own seed draws the same episodes as the default, another seed others.
+    runs = {}
+    for seed in ("0", "1"):
+        assert cli.main(["eval", "--run-dir", str(run_dir), "--episodes", "4", "--env.episode_length", "7", "--json",
+                         "--episode-seed", seed]) == 0
+        runs[seed] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert ev["episode_seed"] == 0 and runs["1"]["episode_seed"] == 1
+    assert runs["0"]["return_mean"] == ev["return_mean"] and runs["1"]["return_mean"] != ev["return_mean"]
 
 
 def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
@@ -199,6 +208,16 @@ def test_eval_of_a_sweep_seed_is_that_seed_trained_alone(tmp_path, capsys):
     assert lines[1]["config"] == swept["config"] and lines[1]["changed_env_options"] == {"episode_length": 12}
     assert lines[1]["return_mean"] == pytest.approx(swept["return_mean"], rel=1e-3, abs=1e-3)
     assert lines[0]["config"]["seed"] == 3 and lines[0]["return_mean"] != lines[1]["return_mean"]
+    # --episode-seed S on a sweep: its seed N draws the episodes of S + N - its first seed, as N's folder would.
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep"), "--episodes", "3", "--env.episode_length", "12",
+                     "--json", "--episode-seed", "4"]) == 0
+    shifted = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    assert [x["episode_seed"] for x in shifted] == [4, 5] and [x["episode_seed"] for x in lines] == [3, 4]
+    assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep" / "seed_3"), "--episodes", "3", "--env.episode_length",
+                     "12", "--json", "--episode-seed", "4"]) == 0
+    one = json.loads(capsys.readouterr().out.strip())
+    assert one["return_mean"] == pytest.approx(shifted[0]["return_mean"], rel=1e-3, abs=1e-3)
+    assert shifted[0]["return_mean"] != lines[0]["return_mean"]
     assert cli.main(["eval", "--run-dir", str(tmp_path / "sweep"), "--episodes", "3"]) == 0
     text = capsys.readouterr().out
     assert "seeds 3..4" in text and "seed 4" in text and "over the 2 seeds" in text
