@@ -40,7 +40,7 @@ def play(run_dir: Path, episodes: int, key_offset: int = 30_000):
     agent, = restore_checkpoints(run, [run_dir])
     env = envs.make(run.env, **run.env_options)
     step = envs.batch_step(env)
-    start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(key_offset + run.seed), episodes))
+    start = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(key_offset + run.seed), episodes))
 
     @jax.jit
     def rollout(state):

@@ -43,7 +43,7 @@ def collect(teacher: str, num_envs: int, steps: int, noise: float, size: int, se
     labeller = dagger.init(jax.random.PRNGKey(0), envs.spec(env),
                            dagger.Config(teacher=teacher, base_depth=4, feature_size=8, hidden=(8,)))
     step = envs.batch_step(env)
-    start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), num_envs))
+    start = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), num_envs))
 
     @jax.jit
     def rollout(state):
