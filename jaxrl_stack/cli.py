@@ -267,17 +267,13 @@ def _eval(args, rest):
     import jax
     import numpy as np
 
-    from jaxrl_stack.train import Runner
-
-    # Evaluation runs the agent alone: the scripted demonstration envs of training play no part in it.
-    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0, eval_sampled=args.sampled)),
-                    seeds=seeds)
+    runner = _eval_runner(run, seeds=seeds, sampled=args.sampled)
     first = episode_seed(args, run)
     if seeds:  # each seed's key is the one its own folder's evaluation uses
         state = jax.tree.map(lambda *x: np.stack(x), *states)
-        key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) - run.seed + first + 20_000)
+        key = jax.vmap(jax.random.PRNGKey)(np.asarray(seed_list) - run.seed + first + EPISODE_KEY_OFFSET)
     else:
-        state, key = states[0], jax.random.PRNGKey(first + 20_000)
+        state, key = states[0], jax.random.PRNGKey(first + EPISODE_KEY_OFFSET)
     out = jax.device_get(runner.evaluate(state, key))
     outs = [jax.tree.map(lambda x: x[i], out) for i in range(len(folders))] if seeds else [out]
     results = [_eval_result(o, args.episodes) for o in outs]
@@ -310,10 +306,22 @@ def _eval(args, rest):
     return 0
 
 
+EPISODE_KEY_OFFSET = 20_000  # eval's episodes come from PRNGKey(episode seed + this)
+
+
 def episode_seed(args, run) -> int:
-    """The seed that eval draws its episodes' starts from, with the key PRNGKey(seed + 20,000): --episode-seed,
-    else the run's own (its first, for a sweep)."""
+    """The seed that eval draws its episodes' starts from: --episode-seed, else the run's own (its first, for a
+    sweep)."""
     return run.seed if args.episode_seed is None else args.episode_seed
+
+
+def _eval_runner(run, seeds: int = 0, sampled: bool = False, agent=None):
+    """The Runner that eval evaluates with: the agent alone, the scripted demonstration envs of training
+    playing no part; with `sampled`, the exploring policy's episodes too."""
+    from jaxrl_stack.train import Runner
+
+    train = dataclasses.replace(run.train, demo_envs=0, eval_sampled=sampled)
+    return Runner(dataclasses.replace(run, train=train), seeds=seeds, agent=agent)
 
 
 def _print_result(result: dict):
@@ -343,8 +351,8 @@ def _record_video(args, run, module, state, run_dir, result: dict):
 
 
 def ensemble_members(run_dir: Path, extra, run, overrides: dict, episodes: int) -> list:
-    """The policy folders of `eval --run-dir run_dir --ensemble *extra`: each seed's of a sweep, a run's own
-    otherwise, with the RunConfig each restores with. A member trained with another agent, env or env
+    """The policies of `eval --run-dir run_dir --ensemble *extra`, as (RunConfig, its policy folders) per folder
+    given: each seed's folder of a sweep, a run's own otherwise. A member trained with another agent, env or env
     options than run_dir's (once the same overrides apply) is a one-line ConfigError."""
     from jaxrl_stack import loggers
 
@@ -360,8 +368,8 @@ def ensemble_members(run_dir: Path, extra, run, overrides: dict, episodes: int) 
                 raise ConfigError(f"--ensemble {folder}: its {name} {theirs}, against {ours} in {run_dir}; valid "
                                   f"members: runs of the same agent on the same env with the same env options")
         seed_list = list(range(member.seed, member.seed + seeds)) if seeds else None
-        members += [(f, member) for f in loggers.seed_folders(folder, seed_list)]
-    if len(members) < 2:
+        members.append((member, loggers.seed_folders(folder, seed_list)))
+    if sum(len(folders) for _, folders in members) < 2:
         raise ConfigError(f"--ensemble needs at least two policies and {run_dir} holds one; valid choices: a sweep's "
                           "folder, or more run folders after --ensemble")
     return members
@@ -380,21 +388,20 @@ def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> 
     except ValueError as e:
         raise ConfigError(f"--ensemble with agent {run.agent}: {e}") from None
     members = ensemble_members(run_dir, args.ensemble, run, overrides, args.episodes)
-    state = tuple(restore_checkpoints(member, [folder])[0] for folder, member in members)
+    state = tuple(s for member, folders in members for s in restore_checkpoints(member, folders))
+    folders = [str(f) for _, group in members for f in group]
 
     import jax
 
-    from jaxrl_stack.train import Runner
-
-    runner = Runner(dataclasses.replace(run, train=dataclasses.replace(run.train, demo_envs=0)), agent=module)
-    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(episode_seed(args, run) + 20_000)))
+    runner = _eval_runner(run, agent=module)
+    first = episode_seed(args, run)
+    out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(first + EPISODE_KEY_OFFSET)))
     result = _eval_result(out, args.episodes)
-    folders = [str(folder) for folder, _ in members]
     if args.video:
         _record_video(args, run, runner.agent, state, run_dir, result)
     if args.json:
         print(json.dumps(dict(result, run_dir=str(run_dir), ensemble=folders, env=run.env,
-                              changed_env_options=changed, episode_seed=episode_seed(args, run),
+                              changed_env_options=changed, episode_seed=first,
                               config=run.to_json())))
         return 0
     print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
