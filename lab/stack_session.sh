@@ -69,6 +69,10 @@
 #   slac:S           the SLAC gpu preset on the two cameras (--env stack_pixels --agent slac --preset gpu:
 #                    128 envs, 8 updates per vectorised step, the rest as slac_n64)
 #   slac_n3:S        the slac job with 3-step TD targets for the critics (--agent.n_step 3), as the sac preset
+#   slac_demos:S     the slac job with demonstrations instead of the curriculum, as sac_demos: 7 of the 128
+#                    envs (5.5 %) act with the scripted oracle, which reads the state (--train.demo_envs 7
+#                    --env.include_state true --env.held 0 --env.pregrasp 0 --env.above 0); SLAC reads only
+#                    the pixels, and evaluation uses the agent alone
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -165,6 +169,8 @@ for job in "${jobs[@]}"; do
                                     --env.frames 2 --agent.q_weight 10) ;;
     slac) args=(--env stack_pixels --agent slac --preset gpu) ;;
     slac_n3) args=(--env stack_pixels --agent slac --preset gpu --agent.n_step 3) ;;
+    slac_demos) args=(--env stack_pixels --agent slac --preset gpu --train.demo_envs 7 --env.include_state true
+                      --env.held 0 --env.pregrasp 0 --env.above 0) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
                     --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
                     --agent.pretrain_steps 10000 --train.total_steps 2048000 --train.eval_every 64000
