@@ -11,9 +11,11 @@ the mean ± std over the group's seeds (run folders) of each seed's success rate
 `--episodes` episodes. The first table holds the plain runs (`--trained-on-1`, `--trained-on-all`) beside
 every anchor: RGB-Stacking's released state teachers' success and the SLAC report's returns of agents
 trained on triplet 1 (means of 5 seeds). A second table holds, as their own labelled columns, the variants
-(`--column LABEL RUN_DIR ...`), the runs trained with demonstration envs (`--demos` on triplet 1,
-`--demos-on-all` on every triplet) and the pixel policies (`--pixels`), beside the teacher and SLAC. A
-sweep's folder (`jaxrl-stack sweep --seeds K`) stands for its K seed folders.
+(`--column LABEL RUN_DIR ...`) and the runs trained with demonstration envs (`--demos` on triplet 1,
+`--demos-on-all` on every triplet), beside the teacher and SLAC. A third holds the policies that act on the
+cameras (`--pixels` under `--pixels-label`, and `--pixel-column LABEL RUN_DIR ...`), beside the teacher and
+the report's two agents from vision, SLAC and MPO. A sweep's folder (`jaxrl-stack sweep --seeds K`) stands
+for its K seed folders.
 """
 from __future__ import annotations
 
@@ -153,6 +155,9 @@ def main(argv=None):
     p.add_argument("--column", nargs="+", action="append", default=[], metavar="LABEL_THEN_RUN_DIRS",
                    help="one more column of runs: its label, then its run folders (repeatable), for a variant "
                    "such as other widths, labelled by what it changed")
+    p.add_argument("--pixel-column", nargs="+", action="append", default=[], metavar="LABEL_THEN_RUN_DIRS",
+                   help="one more column of policies on the cameras, in the camera table: its label, which should "
+                   "say what saw the state in training, then its run folders (repeatable)")
     p.add_argument("--evals", nargs="+", default=None, metavar="FILE",
                    help="read the folders' results from files of JSON lines of `jaxrl-stack eval --json` instead "
                    "of running")
@@ -171,19 +176,22 @@ def main(argv=None):
         raise SystemExit(f"error: --pixels-label {args.pixels_label!r} is another column's name; any name but "
                          f"{', '.join(map(repr, taken))}")
     taken.append(args.pixels_label)
-    variants = {}  # after the plain columns, before those with demonstrations
-    for label, *dirs in args.column:
-        if label in taken:
-            raise SystemExit(f"error: --column {label!r} is another column's name; any name but "
-                             f"{', '.join(map(repr, taken))}")
-        if not dirs:
-            raise SystemExit(f"error: --column {label!r} has no run folders; give its label, then its folders")
-        taken.append(label)
-        variants[label] = dirs
-    groups = {**fixed, **variants, **demos, args.pixels_label: args.pixels}
+    variants, pixel_variants = {}, {}  # after the plain columns, before those with demonstrations; cameras
+    for flag, columns, into in (("--column", args.column, variants), ("--pixel-column", args.pixel_column,
+                                                                      pixel_variants)):
+        for label, *dirs in columns:
+            if label in taken:
+                raise SystemExit(f"error: {flag} {label!r} is another column's name; any name but "
+                                 f"{', '.join(map(repr, taken))}")
+            if not dirs:
+                raise SystemExit(f"error: {flag} {label!r} has no run folders; give its label, then its folders")
+            taken.append(label)
+            into[label] = dirs
+    cameras = [args.pixels_label, *pixel_variants]
+    groups = {**fixed, **variants, **demos, args.pixels_label: args.pixels, **pixel_variants}
     if not any(groups.values()):
         raise SystemExit("error: give at least one run folder (--trained-on-1, --trained-on-all, --demos, "
-                         "--demos-on-all, --pixels or --column)")
+                         "--demos-on-all, --pixels, --column or --pixel-column)")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
     for path in args.evals or ():
@@ -192,18 +200,21 @@ def main(argv=None):
     evals = read_evals(*args.evals) if args.evals else None
     groups = {name: [s for d in dirs for s in seed_folders(d, evals)] for name, dirs in groups.items()}
     look_up = from_evals(evals) if evals else None
-    # Two tables, so that each fits a screen: the plain agents against every anchor, then the variants and
-    # the runs that had help in training (demonstrations, oracle labels), beside the two anchors they are
-    # read against.
+    # Three tables, so that each fits a screen: the plain agents against every anchor; the variants and
+    # the runs that had help in training (demonstrations), beside the two anchors they are read against; the
+    # policies on the cameras, beside the report's agents from vision.
     plain = {name: groups[name] for name in fixed if groups[name]}
-    others = {name: dirs for name, dirs in groups.items() if name not in fixed and dirs}
+    others = {name: dirs for name, dirs in groups.items() if name not in fixed and name not in cameras and dirs}
+    pixels = {name: groups[name] for name in cameras if groups[name]}
     tables = []
-    if plain:
-        tables.append(table(plain, args.episodes, args.oracle, args.compile_cache, look_up))
-    if others:  # the oracle's columns go in the first table only
-        tables.append(("Variants and runs with help in training:\n\n" if plain else "")
-                      + table(others, args.episodes, args.oracle and not plain, args.compile_cache, look_up,
-                              anchors=("SLAC (vision)",)))
+    oracle_left = args.oracle  # the oracle's columns go in the first table only
+    for title, part, anchors in (("", plain, tuple(SLAC_REPORT)),
+                                 ("Variants and runs with help in training:", others, ("SLAC (vision)",)),
+                                 ("From the cameras:", pixels, ("SLAC (vision)", "MPO (vision)"))):
+        if part:
+            tables.append((f"{title}\n\n" if title and tables else "")
+                          + table(part, args.episodes, oracle_left, args.compile_cache, look_up, anchors=anchors))
+            oracle_left = False
     body = "\n\n".join(tables)
     runs = {name: [str(d) for d in dirs] for name, dirs in groups.items() if dirs}
     no_plain = ("" if plain or variants else
@@ -213,7 +224,8 @@ def main(argv=None):
             f"{', ' + args.machine if args.machine else ''}). Cells are mean ± std over seeds of each seed's success rate "
             f"and mean return. The teacher column is RGB-Stacking's released state teachers; the SLAC report's columns "
             f"are agents trained on triplet 1 (means of 5 seeds). Runs with demonstration envs or oracle labels are in the "
-            f"second table and are not the ones compared with the anchors.{no_plain}\n\n"
+            f"later tables and are not the ones compared with the anchors; the policies on the cameras are in the "
+            f"last.{no_plain}\n\n"
             + (f"{args.note.strip()}\n\n" if args.note.strip() else "") + f"{body}\n\nRun folders: "
             + "; ".join(f"{name}: {', '.join(dirs)}" for name, dirs in runs.items())
             + (f"; their evaluations: {', '.join(f'`{e}`' for e in args.evals)}" if args.evals else "") + "\n")

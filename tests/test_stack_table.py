@@ -67,10 +67,10 @@ def test_page_from_evals_carries_the_note(tmp_path):
     # A pixel policy is its own column, under the label that says what saw the state.
     stack_table.main(["--trained-on-1", "c", "--pixels", "c", "--pixels-label", "cameras (oracle labels)",
                       "--evals", str(f), "--episodes", "5", "--out", str(out)])
-    plain, helped = [part.splitlines()[0] for part in out.read_text().split("| triplet |")[1:]]
+    plain, cameras = [part.splitlines()[0] for part in out.read_text().split("| triplet |")[1:]]
     assert "cameras" not in plain
-    assert helped == (" cameras (oracle labels): success % | cameras (oracle labels): return | teacher success % |"
-                      " SLAC (vision) return |")
+    assert cameras == (" cameras (oracle labels): success % | cameras (oracle labels): return | teacher success % |"
+                       " SLAC (vision) return | MPO (vision) return |")
 
 
 def test_evals_from_several_files_later_lines_win(tmp_path):
@@ -142,3 +142,32 @@ def test_a_variant_is_its_own_labelled_column(tmp_path, capsys):
         stack_table.main(["--column", "trained on all", "w", "--evals", str(f), "--episodes", "5", "--out", str(out)])
     with pytest.raises(SystemExit, match="has no run folders"):
         stack_table.main(["--column", "lonely", "--evals", str(f), "--episodes", "5", "--out", str(out)])
+
+
+def test_policies_on_the_cameras_are_a_table_of_their_own(tmp_path):
+    # --pixel-column LABEL DIRS... and --pixels go to a third table, after the variants and the runs with
+    # demonstrations, beside the report's agents from vision; a label taken by another column is an error.
+    import json
+
+    import pytest
+
+    f = tmp_path / "evals.jsonl"
+    f.write_text("".join(json.dumps(dict(run_dir=run, changed_env_options={"triplet": k}, episodes=5,
+                                         success_rate=rate, return_mean=100.0 * rate)) + "\n"
+                         for run, rate in (("c", 0.2), ("d", 0.5), ("p", 0.1), ("q", 0.3))
+                         for k in stack_table.TRIPLETS))
+    out = tmp_path / "page.md"
+    stack_table.main(["--trained-on-1", "c", "--demos", "d", "--pixels", "p", "--pixels-label", "cameras, DAgger",
+                      "--pixel-column", "cameras, SLAC", "q", "--evals", str(f), "--episodes", "5",
+                      "--out", str(out)])
+    text = out.read_text()
+    plain, rest = text.split("Variants and runs with help in training:")
+    helped, cameras = rest.split("From the cameras:")
+    assert "cameras," not in plain and "cameras," not in helped and "demos" in helped
+    assert ("| triplet | cameras, DAgger: success % | cameras, DAgger: return | cameras, SLAC: success % |"
+            " cameras, SLAC: return | teacher success % | SLAC (vision) return | MPO (vision) return |") in cameras
+    assert "| 5 | 10.0 (1 seed) | 10.0 (1 seed) | 30.0 (1 seed) | 30.0 (1 seed) | 89.5 | 73.2 | 31.9 |" in cameras
+    assert "cameras, SLAC: q" in text
+    with pytest.raises(SystemExit, match="--pixel-column 'cameras, DAgger' is another column's name"):
+        stack_table.main(["--pixels", "p", "--pixels-label", "cameras, DAgger", "--pixel-column",
+                          "cameras, DAgger", "q", "--evals", str(f), "--episodes", "5", "--out", str(out)])
