@@ -1,0 +1,165 @@
+"""What a trained SLAC model knows of the stacking scene: linear probes from its features and latents to the state.
+
+    python experiments/slac_probe.py --run-dir runs/stack/slac_demos-s0 --teacher runs/stack/sac_no_ln-s0
+
+SLAC's actor acts on the encoder features of its last frames and its critics on the filtered latent, and
+neither trains the encoder: whatever the actor-critic needs of the scene must already be in what the latent
+model learned from reconstructing the images. This measures how much of it is there.
+
+The teacher (`--teacher`, a sac run folder on the stack env, or `oracle`) plays `--envs` episodes of the
+run's stack_pixels env with Gaussian noise of `--noise` on its actions (`pixel_probe.collect`). The run's
+latent model encodes every frame, and its filter runs the posterior over each whole episode with the
+actions taken, as the critics' latents are drawn in training. A ridge regression (`--ridge`, on standardised
+inputs; several values give a row each) from (a) one frame's encoder features and (b) the filtered latent
+(z1 and z2) to each group of state features is fit on the first episodes and scored on the last
+`--test-envs`: held-out R^2 and RMSE (metres for positions). The same probes of a model of the same config
+at initialisation (`init` rows) are the floor that random convolutional features give. One JSON line per
+model, input, ridge penalty and group.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+# Groups of the stack env's state (envs/stack/layout.py): what a policy must know to grasp and place red.
+GROUPS = {"tcp_position": (0, 3), "finger_opening": (5, 6), "red_position": (6, 9), "green_position": (19, 22),
+          "blue_position": (32, 35), "red_from_tcp": (45, 48), "blue_from_red": (48, 51)}
+
+
+def latents(state, pixels, actions, seed: int = 0):
+    """Encoder features [T, N, F] and filtered latents [T, N, Z] of a SLAC agent state over whole episodes:
+    pixels [T, N, ...] uint8, actions [T, N, A] (the action taken at each frame)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxrl_stack.agents import slac
+
+    model, _, _ = slac.build_networks(state.config, state.spec)
+    params = state.model
+
+    @jax.jit
+    def run(pixels, actions):
+        images = slac.model_images(pixels, state.spec)
+        features = jax.vmap(lambda x: model.apply(params, x, method=slac.LatentModel.encode))(images)
+        k0, k_rest = jax.random.split(jax.random.PRNGKey(seed))
+        z1, z2, _, _ = model.apply(params, features[0], k0, method=slac.LatentModel.first_posterior)
+
+        def step(z2_prev, inputs):
+            feature, action_prev, key = inputs
+            z1, z2, _, _ = model.apply(params, feature, z2_prev, action_prev, key,
+                                       method=slac.LatentModel.next_posterior)
+            return z2, jnp.concatenate([z1, z2], -1)
+
+        keys = jax.random.split(k_rest, features.shape[0] - 1)
+        _, rest = jax.lax.scan(step, z2, (features[1:], actions[:-1], keys))
+        return features, jnp.concatenate([jnp.concatenate([z1, z2], -1)[None], rest], 0)
+
+    return run(jnp.asarray(pixels), jnp.asarray(actions))
+
+
+def ridge_scores(inputs, targets, train, test, ridge: float) -> dict:
+    """Held-out scores of a ridge regression per state group: inputs [T, N, F], targets [T, N, D]; train and
+    test select envs. r2 is 1 - the held-out squared error over the variance of the group's features across
+    all frames (means over its features: a feature that stays still within a held-out episode does not make
+    it blow up); rmse is the held-out error, and rmse_mean that of predicting the training frames' mean."""
+    import numpy as np
+
+    flat = lambda x, envs: x[:, envs].reshape(-1, x.shape[-1]).astype(np.float64)  # noqa: E731
+    x_train, x_test = flat(inputs, train), flat(inputs, test)
+    mean, std = x_train.mean(0), x_train.std(0) + 1e-6
+    x_train, x_test = (x_train - mean) / std, (x_test - mean) / std
+    x_train = np.concatenate([x_train, np.ones((len(x_train), 1))], 1)
+    x_test = np.concatenate([x_test, np.ones((len(x_test), 1))], 1)
+    gram = x_train.T @ x_train + ridge * len(x_train) * np.eye(x_train.shape[1])
+    rows = {}
+    for name, (lo, hi) in GROUPS.items():
+        y_train, y_test = flat(targets[..., lo:hi], train), flat(targets[..., lo:hi], test)
+        w = np.linalg.solve(gram, x_train.T @ y_train)
+        error = x_test @ w - y_test
+        var = np.concatenate([y_train, y_test]).var(0)
+        r2 = 1.0 - (error ** 2).mean(0) / np.where(var > 0, var, np.inf)
+        rows[name] = {"r2": float(r2.mean()), "rmse": float(np.sqrt((error ** 2).mean())),
+                      "rmse_mean": float(np.sqrt(((y_test - y_train.mean(0)) ** 2).mean()))}
+    return rows
+
+
+def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0):
+    """JSON rows for the trained model and one at initialisation: per input (features, latent), ridge penalty
+    and group."""
+    import jax
+    import numpy as np
+
+    from jaxrl_stack.agents import slac
+
+    pixels, states, _, actions = data
+    n = pixels.shape[1]
+    train, test = slice(0, n - test_envs), slice(n - test_envs, None)
+    fresh = slac.init(jax.random.PRNGKey(seed + 1), trained_state.spec, run.agent_config)
+    rows = []
+    for model_name, state in (("trained", trained_state), ("init", fresh)):
+        features, latent = map(np.asarray, latents(state, pixels, actions, seed))
+        for input_name, x in (("features", features), ("latent", latent)):
+            for ridge in ridges:
+                for group, score in ridge_scores(x, states, train, test, ridge).items():
+                    rows.append({"model": model_name, "input": input_name, "ridge": ridge, "group": group,
+                                 **{k: round(v, 4) for k, v in score.items()}})
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run-dir", required=True, help="a slac run folder on stack_pixels, with its checkpoint")
+    p.add_argument("--teacher", default="oracle", help="a sac run folder on the stack env, or oracle")
+    p.add_argument("--envs", type=int, default=16, help="teacher episodes played")
+    p.add_argument("--test-envs", type=int, default=4, help="of those, the last ones held out")
+    p.add_argument("--steps", type=int, default=400, help="steps per episode")
+    p.add_argument("--noise", type=float, default=0.3, help="std of the noise on the teacher's actions")
+    p.add_argument("--ridge", type=float, nargs="+", default=[1e-3], help="ridge penalties per training frame")
+    args = p.parse_args(argv)
+    checks = [("--envs", args.envs, 2), ("--steps", args.steps, 2), ("--test-envs", args.test_envs, 1)]
+    for name, value, low in checks:
+        if value < low:
+            print(f"error: {name} {value} is not valid; valid choices: an integer >= {low}", file=sys.stderr)
+            return 2
+    if args.test_envs >= args.envs:
+        print(f"error: --test-envs {args.test_envs} is not valid; valid choices: 1 to --envs - 1 "
+              f"({args.envs - 1})", file=sys.stderr)
+        return 2
+    for ridge in args.ridge:
+        if ridge < 0:
+            print(f"error: --ridge {ridge} is not valid; valid choices: numbers >= 0", file=sys.stderr)
+            return 2
+    from jaxrl_stack.cli import restore_checkpoints
+    from jaxrl_stack.config import ConfigError, load_run_config
+
+    try:
+        run = load_run_config(args.run_dir)
+        if run.agent != "slac" or run.env != "stack_pixels":
+            raise ConfigError(f"--run-dir {args.run_dir} holds a {run.agent} run on {run.env}; valid choices: a "
+                              "slac run on stack_pixels")
+        (state,) = restore_checkpoints(run, [args.run_dir])
+        from pixel_probe import collect
+
+        t0 = time.perf_counter()
+        options = run.env_options
+        data = collect(args.teacher, args.envs, args.steps, args.noise, options["size"],
+                       triplet=options["triplet"] or 1)
+        print(f"{data[0].shape[0] * data[0].shape[1]} frames of the teacher in {time.perf_counter() - t0:.0f} s",
+              file=sys.stderr, flush=True)
+        for row in probe(run, state, data, args.test_envs, args.ridge):
+            print(json.dumps({"run_dir": str(args.run_dir), "frames": int(data[0].shape[0] * data[0].shape[1]),
+                              **row}), flush=True)
+    except (ConfigError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

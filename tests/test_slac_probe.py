@@ -1,0 +1,60 @@
+"""experiments/slac_probe.py: linear probes from a SLAC model's features and latents to the stack state."""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+import slac_probe  # noqa: E402
+
+
+def test_ridge_scores_recover_a_linear_readout_and_not_noise():
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(50, 6, 60))
+    mixing = rng.normal(size=(60, 80))
+    readable = states @ mixing  # every state feature is a linear function of these inputs
+    noise = rng.normal(size=(50, 6, 80))
+    train, test = slice(0, 4), slice(4, None)
+    good = slac_probe.ridge_scores(readable, states, train, test, ridge=1e-6)
+    bad = slac_probe.ridge_scores(noise, states, train, test, ridge=1e-6)
+    assert set(good) == set(slac_probe.GROUPS)
+    for group in slac_probe.GROUPS:
+        assert good[group]["r2"] > 0.99 and good[group]["rmse"] < 0.05 * good[group]["rmse_mean"]
+        assert bad[group]["r2"] < 0.1 and bad[group]["rmse"] > 0.9 * bad[group]["rmse_mean"]
+
+
+def _slac_run_folder(folder: Path, agent: str = "slac") -> Path:
+    """A run folder of an untrained tiny agent on stack_pixels: its config.json and checkpoint."""
+    import jax
+
+    import envs
+    from jaxrl_stack import agents, checkpoint
+    from jaxrl_stack.config import resolve
+
+    run = resolve("stack_pixels", agent, 0, {"env.size": 16, "env.include_state": True}, profile="cpu")
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps(run.to_json()))
+    module = agents.get(agent)
+    spec = envs.spec(envs.make(run.env, **run.env_options))
+    checkpoint.save(folder / "checkpoint", module.init(jax.random.PRNGKey(0), spec, run.agent_config))
+    return folder
+
+
+def test_main_probes_trained_and_initial_models(tmp_path, capsys):
+    run_dir = _slac_run_folder(tmp_path / "slac")
+    assert slac_probe.main(["--run-dir", str(run_dir), "--envs", "3", "--test-envs", "1", "--steps", "12"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(rows) == 2 * 2 * len(slac_probe.GROUPS)  # one ridge penalty
+    assert {(r["model"], r["input"]) for r in rows} == {(m, i) for m in ("trained", "init")
+                                                          for i in ("features", "latent")}
+    assert all(r["frames"] == 36 and np.isfinite(r["rmse"]) for r in rows)
+
+
+def test_bad_input_is_one_line(tmp_path, capsys):
+    assert slac_probe.main(["--run-dir", "x", "--envs", "2", "--test-envs", "2"]) == 2
+    assert slac_probe.main(["--run-dir", "x", "--ridge", "-1"]) == 2
+    assert slac_probe.main(["--run-dir", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("error: ") for line in err)
+    assert "valid choices: 1 to --envs - 1" in err[0] and "--ridge -1" in err[1] and "missing" in err[2]
