@@ -30,8 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from dagger_errors import summarise  # noqa: E402
 
 
-def collect(teacher: str, num_envs: int, steps: int, noise: float, size: int, seed: int = 0):
-    """Pixels [T, N, H, W, C] uint8, states [T, N, D] and stages [T, N] of the teacher's noisy episodes."""
+def collect(teacher: str, num_envs: int, steps: int, noise: float, size: int, seed: int = 0, triplet: int = 1):
+    """Pixels [T, N, H, W, C] uint8, states [T, N, D], stages [T, N] and the actions taken [T, N, A] of the
+    teacher's noisy episodes."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -39,7 +40,7 @@ def collect(teacher: str, num_envs: int, steps: int, noise: float, size: int, se
     import envs
     from jaxrl_stack.agents import dagger
 
-    env = envs.make("stack_pixels", include_state=True, triplet=1, size=size, episode_steps=steps)
+    env = envs.make("stack_pixels", include_state=True, triplet=triplet, size=size, episode_steps=steps)
     labeller = dagger.init(jax.random.PRNGKey(0), envs.spec(env),
                            dagger.Config(teacher=teacher, base_depth=4, feature_size=8, hidden=(8,)))
     step = envs.batch_step(env)
@@ -50,7 +51,7 @@ def collect(teacher: str, num_envs: int, steps: int, noise: float, size: int, se
         def body(state, key):
             label = dagger.labels(labeller, state.obs["state"])
             action = jnp.clip(label + noise * jax.random.normal(key, label.shape), -1.0, 1.0)
-            out = (state.obs["pixels"], state.obs["state"], state.metrics["stage"])
+            out = (state.obs["pixels"], state.obs["state"], state.metrics["stage"], action)
             return step(state, action), out
         return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(seed + 1), steps))[1]
 
@@ -76,7 +77,7 @@ def probe(run, data, test_envs: int, updates: int, seed: int = 0):
     import envs
     from jaxrl_stack.agents import dagger
 
-    pixels, states, stages = data
+    pixels, states, stages, _ = data
     batch_size = run.agent_config.batch_size
     spec = envs.spec(envs.make(run.env, **run.env_options))
     agent = dagger.init(jax.random.PRNGKey(seed), spec, run.agent_config)

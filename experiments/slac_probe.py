@@ -13,8 +13,10 @@ actions taken, as the critics' latents are drawn in training. A ridge regression
 inputs; several values give a row each) from (a) one frame's encoder features and (b) the filtered latent
 (z1 and z2) to each group of state features is fit on the first episodes and scored on the last
 `--test-envs`: held-out R^2 and RMSE (metres for positions). The same probes of a model of the same config
-at initialisation (`init` rows) are the floor that random convolutional features give. One JSON line per
-model, input, ridge penalty and group.
+at initialisation (`init` rows) are the floor that random convolutional features give. With `--dagger
+RUN_DIR`, a DAgger pixel policy's encoder (the same convolutions, trained end to end to act) on the same
+frames gives `dagger` rows: what an encoder that acts well holds. One JSON line per model, input, ridge
+penalty and group.
 """
 from __future__ import annotations
 
@@ -30,6 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 # Groups of the stack env's state (envs/stack/layout.py): what a policy must know to grasp and place red.
 GROUPS = {"tcp_position": (0, 3), "finger_opening": (5, 6), "red_position": (6, 9), "green_position": (19, 22),
           "blue_position": (32, 35), "red_from_tcp": (45, 48), "blue_from_red": (48, 51)}
+
+
+MOVES = 1e-3  # metres: features whose std over the frames is below this (blue's height) are left out of r2
 
 
 def latents(state, pixels, actions, seed: int = 0):
@@ -63,11 +68,29 @@ def latents(state, pixels, actions, seed: int = 0):
     return run(jnp.asarray(pixels), jnp.asarray(actions))
 
 
+def dagger_features(state, pixels):
+    """The encoder features [T, N, F] of a DAgger pixel policy on pixels [T, N, ...] uint8."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxrl_stack.agents import dagger
+
+    net = dagger.network(state.config, state.spec)
+    params = dagger.acting_params(state)
+
+    @jax.jit
+    def run(pixels):
+        images = jax.vmap(lambda p: dagger.policy_input(state, {"pixels": p}))(pixels)
+        return jax.vmap(lambda x: net.apply(params, x, method=lambda m, x: m.encoder(x)))(images)
+
+    return run(jnp.asarray(pixels))
+
+
 def ridge_scores(inputs, targets, train, test, ridge: float) -> dict:
     """Held-out scores of a ridge regression per state group: inputs [T, N, F], targets [T, N, D]; train and
     test select envs. r2 is 1 - the held-out squared error over the variance of the group's features across
-    all frames (means over its features: a feature that stays still within a held-out episode does not make
-    it blow up); rmse is the held-out error, and rmse_mean that of predicting the training frames' mean."""
+    all frames (means over its features that move, std above MOVES: a feature that stays still within a
+    held-out episode does not make it blow up); rmse is the held-out error, and rmse_mean that of predicting the training frames' mean."""
     import numpy as np
 
     flat = lambda x, envs: x[:, envs].reshape(-1, x.shape[-1]).astype(np.float64)  # noqa: E731
@@ -83,15 +106,16 @@ def ridge_scores(inputs, targets, train, test, ridge: float) -> dict:
         w = np.linalg.solve(gram, x_train.T @ y_train)
         error = x_test @ w - y_test
         var = np.concatenate([y_train, y_test]).var(0)
-        r2 = 1.0 - (error ** 2).mean(0) / np.where(var > 0, var, np.inf)
+        moves = var > MOVES ** 2
+        r2 = 1.0 - (error ** 2).mean(0)[moves] / var[moves] if moves.any() else np.zeros(1)
         rows[name] = {"r2": float(r2.mean()), "rmse": float(np.sqrt((error ** 2).mean())),
                       "rmse_mean": float(np.sqrt(((y_test - y_train.mean(0)) ** 2).mean()))}
     return rows
 
 
-def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0):
-    """JSON rows for the trained model and one at initialisation: per input (features, latent), ridge penalty
-    and group."""
+def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0, dagger_state=None):
+    """JSON rows for the trained model and one at initialisation (and a DAgger policy's encoder): per input
+    (features, latent), ridge penalty and group."""
     import jax
     import numpy as np
 
@@ -101,14 +125,18 @@ def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0):
     n = pixels.shape[1]
     train, test = slice(0, n - test_envs), slice(n - test_envs, None)
     fresh = slac.init(jax.random.PRNGKey(seed + 1), trained_state.spec, run.agent_config)
-    rows = []
+    inputs = []
     for model_name, state in (("trained", trained_state), ("init", fresh)):
         features, latent = map(np.asarray, latents(state, pixels, actions, seed))
-        for input_name, x in (("features", features), ("latent", latent)):
-            for ridge in ridges:
-                for group, score in ridge_scores(x, states, train, test, ridge).items():
-                    rows.append({"model": model_name, "input": input_name, "ridge": ridge, "group": group,
-                                 **{k: round(v, 4) for k, v in score.items()}})
+        inputs += [(model_name, "features", features), (model_name, "latent", latent)]
+    if dagger_state is not None:
+        inputs.append(("dagger", "features", np.asarray(dagger_features(dagger_state, pixels))))
+    rows = []
+    for model_name, input_name, x in inputs:
+        for ridge in ridges:
+            for group, score in ridge_scores(x, states, train, test, ridge).items():
+                rows.append({"model": model_name, "input": input_name, "ridge": ridge, "group": group,
+                             **{k: round(v, 4) for k, v in score.items()}})
     return rows
 
 
@@ -120,6 +148,8 @@ def main(argv=None) -> int:
     p.add_argument("--test-envs", type=int, default=4, help="of those, the last ones held out")
     p.add_argument("--steps", type=int, default=400, help="steps per episode")
     p.add_argument("--noise", type=float, default=0.3, help="std of the noise on the teacher's actions")
+    p.add_argument("--dagger", default=None, help="a dagger run folder on the same pixels, whose encoder is "
+                   "probed beside")
     p.add_argument("--ridge", type=float, nargs="+", default=[1e-3], help="ridge penalties per training frame")
     args = p.parse_args(argv)
     checks = [("--envs", args.envs, 2), ("--steps", args.steps, 2), ("--test-envs", args.test_envs, 1)]
@@ -144,6 +174,13 @@ def main(argv=None) -> int:
             raise ConfigError(f"--run-dir {args.run_dir} holds a {run.agent} run on {run.env}; valid choices: a "
                               "slac run on stack_pixels")
         (state,) = restore_checkpoints(run, [args.run_dir])
+        dagger_state = None
+        if args.dagger:
+            imitation = load_run_config(args.dagger)
+            if imitation.agent != "dagger" or imitation.env != "stack_pixels":
+                raise ConfigError(f"--dagger {args.dagger} holds a {imitation.agent} run on {imitation.env}; valid "
+                                  "choices: a dagger run on stack_pixels")
+            (dagger_state,) = restore_checkpoints(imitation, [args.dagger])
         from pixel_probe import collect
 
         t0 = time.perf_counter()
@@ -152,7 +189,7 @@ def main(argv=None) -> int:
                        triplet=options["triplet"] or 1)
         print(f"{data[0].shape[0] * data[0].shape[1]} frames of the teacher in {time.perf_counter() - t0:.0f} s",
               file=sys.stderr, flush=True)
-        for row in probe(run, state, data, args.test_envs, args.ridge):
+        for row in probe(run, state, data, args.test_envs, args.ridge, dagger_state=dagger_state):
             print(json.dumps({"run_dir": str(args.run_dir), "frames": int(data[0].shape[0] * data[0].shape[1]),
                               **row}), flush=True)
     except (ConfigError, ValueError) as e:

@@ -41,14 +41,19 @@ def _slac_run_folder(folder: Path, agent: str = "slac") -> Path:
     return folder
 
 
-def test_main_probes_trained_and_initial_models(tmp_path, capsys):
-    run_dir = _slac_run_folder(tmp_path / "slac")
-    assert slac_probe.main(["--run-dir", str(run_dir), "--envs", "3", "--test-envs", "1", "--steps", "12"]) == 0
+def test_main_probes_trained_and_initial_models_and_a_dagger_encoder(tmp_path, capsys):
+    run_dir, imitation = _slac_run_folder(tmp_path / "slac"), _slac_run_folder(tmp_path / "dagger", "dagger")
+    assert slac_probe.main(["--run-dir", str(run_dir), "--envs", "3", "--test-envs", "1", "--steps", "12",
+                            "--ridge", "1e-3", "1e-1", "--dagger", str(imitation)]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert len(rows) == 2 * 2 * len(slac_probe.GROUPS)  # one ridge penalty
-    assert {(r["model"], r["input"]) for r in rows} == {(m, i) for m in ("trained", "init")
-                                                          for i in ("features", "latent")}
+    assert len(rows) == (2 * 2 + 1) * 2 * len(slac_probe.GROUPS)  # (models x inputs + dagger) x ridges x groups
+    assert {(r["model"], r["input"]) for r in rows} == {("trained", "features"), ("trained", "latent"),
+                                                          ("init", "features"), ("init", "latent"),
+                                                          ("dagger", "features")}
     assert all(r["frames"] == 36 and np.isfinite(r["rmse"]) for r in rows)
+    # A folder of another agent is one line naming it.
+    assert slac_probe.main(["--run-dir", str(imitation)]) == 2
+    assert "holds a dagger run on stack_pixels; valid choices: a slac run" in capsys.readouterr().err
 
 
 def test_bad_input_is_one_line(tmp_path, capsys):
