@@ -13,10 +13,11 @@ actions taken, as the critics' latents are drawn in training. A ridge regression
 inputs; several values give a row each) from (a) one frame's encoder features and (b) the filtered latent
 (z1 and z2) to each group of state features is fit on the first episodes and scored on the last
 `--test-envs`: held-out R^2 and RMSE (metres for positions). The same probes of a model of the same config
-at initialisation (`init` rows) are the floor that random convolutional features give. With `--dagger
+at initialisation (`init` rows) are the floor that random convolutional features give. `--mlp-steps N`
+adds a nonlinear readout, an MLP fit for N Adam steps, for what the linear one cannot see. With `--dagger
 RUN_DIR`, a DAgger pixel policy's encoder (the same convolutions, trained end to end to act) on the same
-frames gives `dagger` rows: what an encoder that acts well holds. One JSON line per model, input, ridge
-penalty and group.
+frames gives `dagger` rows: what an encoder that acts well holds. One JSON line per model, input, readout
+and group.
 """
 from __future__ import annotations
 
@@ -86,36 +87,91 @@ def dagger_features(state, pixels):
     return run(jnp.asarray(pixels))
 
 
-def ridge_scores(inputs, targets, train, test, ridge: float) -> dict:
-    """Held-out scores of a ridge regression per state group: inputs [T, N, F], targets [T, N, D]; train and
-    test select envs. r2 is 1 - the held-out squared error over the variance of the group's features across
-    all frames (means over its features that move, std above MOVES: a feature that stays still within a
-    held-out episode does not make it blow up); rmse is the held-out error, and rmse_mean that of predicting the training frames' mean."""
+def _standardised(inputs, train, test):
+    """Training and held-out frames [frames, F] of inputs [T, N, F], standardised by the training frames."""
     import numpy as np
 
-    flat = lambda x, envs: x[:, envs].reshape(-1, x.shape[-1]).astype(np.float64)  # noqa: E731
-    x_train, x_test = flat(inputs, train), flat(inputs, test)
+    x_train, x_test = (inputs[:, envs].reshape(-1, inputs.shape[-1]).astype(np.float64) for envs in (train, test))
     mean, std = x_train.mean(0), x_train.std(0) + 1e-6
-    x_train, x_test = (x_train - mean) / std, (x_test - mean) / std
-    x_train = np.concatenate([x_train, np.ones((len(x_train), 1))], 1)
-    x_test = np.concatenate([x_test, np.ones((len(x_test), 1))], 1)
+    return (x_train - mean) / std, (x_test - mean) / std
+
+
+def ridge_predict(x_train, y_train, x_test, ridge: float):
+    """Held-out predictions [frames, D] of a ridge regression with an intercept (penalty per training frame)."""
+    import numpy as np
+
+    x_train, x_test = (np.concatenate([x, np.ones((len(x), 1))], 1) for x in (x_train, x_test))
     gram = x_train.T @ x_train + ridge * len(x_train) * np.eye(x_train.shape[1])
+    return x_test @ np.linalg.solve(gram, x_train.T @ y_train)
+
+
+def mlp_predict(x_train, y_train, x_test, steps: int, seed: int = 0, hidden: int = 256, batch: int = 512):
+    """Held-out predictions [frames, D] of an MLP (one hidden layer, ReLU) fit by Adam (1e-3) for `steps`
+    minibatches to the standardised targets: the nonlinear readout, for what a linear one cannot see."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import optax
+
+    mean, std = y_train.mean(0), y_train.std(0) + 1e-6
+    x, y = jnp.asarray(x_train, jnp.float32), jnp.asarray((y_train - mean) / std, jnp.float32)
+    k1, k2, k_draw = jax.random.split(jax.random.PRNGKey(seed), 3)
+    params = {"w1": jax.random.normal(k1, (x.shape[1], hidden)) * np.sqrt(2.0 / x.shape[1]), "b1": jnp.zeros(hidden),
+              "w2": jax.random.normal(k2, (hidden, y.shape[1])) * np.sqrt(1.0 / hidden), "b2": jnp.zeros(y.shape[1])}
+    forward = lambda p, x: jax.nn.relu(x @ p["w1"] + p["b1"]) @ p["w2"] + p["b2"]  # noqa: E731
+    tx = optax.adam(1e-3)
+
+    @jax.jit
+    def fit(params, opt_state, index):
+        loss = lambda p: jnp.mean((forward(p, x[index]) - y[index]) ** 2)  # noqa: E731
+        grads = jax.grad(loss)(params)
+        updates, opt_state = tx.update(grads, opt_state)
+        return optax.apply_updates(params, updates), opt_state
+
+    opt_state = tx.init(params)
+    for index in jax.random.randint(k_draw, (steps, min(batch, len(x))), 0, len(x)):
+        params, opt_state = fit(params, opt_state, index)
+    return np.asarray(forward(params, jnp.asarray(x_test, jnp.float32)), np.float64) * std + mean
+
+
+def group_scores(predicted, targets, train, test) -> dict:
+    """Held-out scores per state group of predictions [frames, D] of the test envs' frames of targets [T, N, D].
+    r2 is 1 - the held-out squared error over the variance of the group's features across all frames (means
+    over its features that move, std above MOVES: a feature that stays still within a held-out episode does
+    not make it blow up); rmse is the held-out error, and rmse_mean that of predicting the training frames'
+    mean."""
+    import numpy as np
+
+    y_train, y_test = (targets[:, envs].reshape(-1, targets.shape[-1]).astype(np.float64) for envs in (train, test))
     rows = {}
     for name, (lo, hi) in GROUPS.items():
-        y_train, y_test = flat(targets[..., lo:hi], train), flat(targets[..., lo:hi], test)
-        w = np.linalg.solve(gram, x_train.T @ y_train)
-        error = x_test @ w - y_test
-        var = np.concatenate([y_train, y_test]).var(0)
+        error = predicted[:, lo:hi] - y_test[:, lo:hi]
+        var = np.concatenate([y_train[:, lo:hi], y_test[:, lo:hi]]).var(0)
         moves = var > MOVES ** 2
         r2 = 1.0 - (error ** 2).mean(0)[moves] / var[moves] if moves.any() else np.zeros(1)
         rows[name] = {"r2": float(r2.mean()), "rmse": float(np.sqrt((error ** 2).mean())),
-                      "rmse_mean": float(np.sqrt(((y_test - y_train.mean(0)) ** 2).mean()))}
+                      "rmse_mean": float(np.sqrt(((y_test[:, lo:hi] - y_train[:, lo:hi].mean(0)) ** 2).mean()))}
     return rows
 
 
-def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0, dagger_state=None):
+def ridge_scores(inputs, targets, train, test, ridge: float) -> dict:
+    """group_scores of a ridge regression from inputs [T, N, F] to targets [T, N, D]; train and test select
+    envs."""
+    x_train, x_test = _standardised(inputs, train, test)
+    y_train = targets[:, train].reshape(-1, targets.shape[-1])
+    return group_scores(ridge_predict(x_train, y_train, x_test, ridge), targets, train, test)
+
+
+def mlp_scores(inputs, targets, train, test, steps: int, seed: int = 0) -> dict:
+    """group_scores of mlp_predict from inputs [T, N, F] to targets [T, N, D]."""
+    x_train, x_test = _standardised(inputs, train, test)
+    y_train = targets[:, train].reshape(-1, targets.shape[-1]).astype("float64")
+    return group_scores(mlp_predict(x_train, y_train, x_test, steps, seed), targets, train, test)
+
+
+def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0, dagger_state=None, mlp_steps: int = 0):
     """JSON rows for the trained model and one at initialisation (and a DAgger policy's encoder): per input
-    (features, latent), ridge penalty and group."""
+    (features, latent), readout (each ridge penalty; an MLP with mlp_steps > 0) and group."""
     import jax
     import numpy as np
 
@@ -133,9 +189,13 @@ def probe(run, trained_state, data, test_envs: int, ridges, seed: int = 0, dagge
         inputs.append(("dagger", "features", np.asarray(dagger_features(dagger_state, pixels))))
     rows = []
     for model_name, input_name, x in inputs:
-        for ridge in ridges:
-            for group, score in ridge_scores(x, states, train, test, ridge).items():
-                rows.append({"model": model_name, "input": input_name, "ridge": ridge, "group": group,
+        readouts = [({"readout": "ridge", "ridge": r}, ridge_scores(x, states, train, test, r)) for r in ridges]
+        if mlp_steps > 0:
+            readouts.append(({"readout": "mlp", "steps": mlp_steps}, mlp_scores(x, states, train, test, mlp_steps,
+                                                                                  seed)))
+        for readout, scores in readouts:
+            for group, score in scores.items():
+                rows.append({"model": model_name, "input": input_name, **readout, "group": group,
                              **{k: round(v, 4) for k, v in score.items()}})
     return rows
 
@@ -151,8 +211,11 @@ def main(argv=None) -> int:
     p.add_argument("--dagger", default=None, help="a dagger run folder on the same pixels, whose encoder is "
                    "probed beside")
     p.add_argument("--ridge", type=float, nargs="+", default=[1e-3], help="ridge penalties per training frame")
+    p.add_argument("--mlp-steps", type=int, default=0, help="Adam steps of an MLP readout beside the ridge ones "
+                   "(0: none)")
     args = p.parse_args(argv)
-    checks = [("--envs", args.envs, 2), ("--steps", args.steps, 2), ("--test-envs", args.test_envs, 1)]
+    checks = [("--envs", args.envs, 2), ("--steps", args.steps, 2), ("--test-envs", args.test_envs, 1),
+              ("--mlp-steps", args.mlp_steps, 0)]
     for name, value, low in checks:
         if value < low:
             print(f"error: {name} {value} is not valid; valid choices: an integer >= {low}", file=sys.stderr)
@@ -189,7 +252,8 @@ def main(argv=None) -> int:
                        triplet=options["triplet"] or 1)
         print(f"{data[0].shape[0] * data[0].shape[1]} frames of the teacher in {time.perf_counter() - t0:.0f} s",
               file=sys.stderr, flush=True)
-        for row in probe(run, state, data, args.test_envs, args.ridge, dagger_state=dagger_state):
+        for row in probe(run, state, data, args.test_envs, args.ridge, dagger_state=dagger_state,
+                         mlp_steps=args.mlp_steps):
             print(json.dumps({"run_dir": str(args.run_dir), "frames": int(data[0].shape[0] * data[0].shape[1]),
                               **row}), flush=True)
     except (ConfigError, ValueError) as e:

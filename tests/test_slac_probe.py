@@ -24,6 +24,18 @@ def test_ridge_scores_recover_a_linear_readout_and_not_noise():
         assert bad[group]["r2"] < 0.1 and bad[group]["rmse"] > 0.9 * bad[group]["rmse_mean"]
 
 
+def test_the_mlp_readout_sees_what_a_linear_one_cannot():
+    rng = np.random.default_rng(1)
+    inputs = rng.normal(size=(400, 6, 4))
+    states = np.abs(inputs[..., np.arange(60) % 4])  # even in every input: no linear readout, an easy MLP one
+    train, test = slice(0, 5), slice(5, None)
+    linear = slac_probe.ridge_scores(inputs, states, train, test, ridge=1e-6)
+    mlp = slac_probe.mlp_scores(inputs, states, train, test, steps=1500)
+    for group in slac_probe.GROUPS:
+        assert linear[group]["r2"] < 0.2
+        assert mlp[group]["r2"] > 0.8 and mlp[group]["rmse"] < 0.5 * mlp[group]["rmse_mean"]
+
+
 def _slac_run_folder(folder: Path, agent: str = "slac") -> Path:
     """A run folder of an untrained tiny agent on stack_pixels: its config.json and checkpoint."""
     import jax
@@ -44,9 +56,12 @@ def _slac_run_folder(folder: Path, agent: str = "slac") -> Path:
 def test_main_probes_trained_and_initial_models_and_a_dagger_encoder(tmp_path, capsys):
     run_dir, imitation = _slac_run_folder(tmp_path / "slac"), _slac_run_folder(tmp_path / "dagger", "dagger")
     assert slac_probe.main(["--run-dir", str(run_dir), "--envs", "3", "--test-envs", "1", "--steps", "12",
-                            "--ridge", "1e-3", "1e-1", "--dagger", str(imitation)]) == 0
+                            "--ridge", "1e-3", "1e-1", "--mlp-steps", "2", "--dagger", str(imitation)]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert len(rows) == (2 * 2 + 1) * 2 * len(slac_probe.GROUPS)  # (models x inputs + dagger) x ridges x groups
+    # (models x inputs + dagger) x (2 ridge penalties + the MLP) x groups
+    assert len(rows) == (2 * 2 + 1) * 3 * len(slac_probe.GROUPS)
+    assert sorted({(r["readout"], r.get("ridge"), r.get("steps")) for r in rows}, key=str) == [
+        ("mlp", None, 2), ("ridge", 0.001, None), ("ridge", 0.1, None)]
     assert {(r["model"], r["input"]) for r in rows} == {("trained", "features"), ("trained", "latent"),
                                                           ("init", "features"), ("init", "latent"),
                                                           ("dagger", "features")}
