@@ -113,6 +113,20 @@ def probe(run, data, test_envs: int, updates: int, seed: int = 0):
     return rows, {k: float(v) for k, v in metrics.items()}, fit_s
 
 
+def counts_valid(checks, test_envs: int, envs: int) -> bool:
+    """Whether each (flag, value, lowest) count is at least its lowest and test_envs < envs; else the first
+    that is not is printed as one line on stderr."""
+    for name, value, low in checks:
+        if value < low:
+            print(f"error: {name} {value} is not valid; valid choices: an integer >= {low}", file=sys.stderr)
+            return False
+    if test_envs >= envs:
+        print(f"error: --test-envs {test_envs} is not valid; valid choices: 1 to --envs - 1 ({envs - 1})",
+              file=sys.stderr)
+        return False
+    return True
+
+
 def parse_variant(text: str) -> dict:
     pairs = [p.partition("=") for p in text.split(",") if p]
     if not pairs or any(not k or not sep for k, sep, _ in pairs):
@@ -135,13 +149,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     checks = [("--envs", args.envs, 2), ("--steps", args.steps, 1), ("--updates", args.updates, 1),
               ("--batch-size", args.batch_size, 1), ("--test-envs", args.test_envs, 1)]
-    for name, value, low in checks:
-        if value < low:
-            print(f"error: {name} {value} is not valid; valid choices: an integer >= {low}", file=sys.stderr)
-            return 2
-    if args.test_envs >= args.envs:
-        print(f"error: --test-envs {args.test_envs} is not valid; valid choices: 1 to --envs - 1 "
-              f"({args.envs - 1})", file=sys.stderr)
+    if not counts_valid(checks, args.test_envs, args.envs):
         return 2
     from jaxrl_stack.config import ConfigError
 

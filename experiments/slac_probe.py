@@ -214,15 +214,11 @@ def main(argv=None) -> int:
     p.add_argument("--mlp-steps", type=int, default=0, help="Adam steps of an MLP readout beside the ridge ones "
                    "(0: none)")
     args = p.parse_args(argv)
+    from pixel_probe import collect, counts_valid
+
     checks = [("--envs", args.envs, 2), ("--steps", args.steps, 2), ("--test-envs", args.test_envs, 1),
               ("--mlp-steps", args.mlp_steps, 0)]
-    for name, value, low in checks:
-        if value < low:
-            print(f"error: {name} {value} is not valid; valid choices: an integer >= {low}", file=sys.stderr)
-            return 2
-    if args.test_envs >= args.envs:
-        print(f"error: --test-envs {args.test_envs} is not valid; valid choices: 1 to --envs - 1 "
-              f"({args.envs - 1})", file=sys.stderr)
+    if not counts_valid(checks, args.test_envs, args.envs):
         return 2
     for ridge in args.ridge:
         if ridge < 0:
@@ -244,8 +240,6 @@ def main(argv=None) -> int:
                 raise ConfigError(f"--dagger {args.dagger} holds a {imitation.agent} run on {imitation.env}; valid "
                                   "choices: a dagger run on stack_pixels")
             (dagger_state,) = restore_checkpoints(imitation, [args.dagger])
-        from pixel_probe import collect
-
         t0 = time.perf_counter()
         options = run.env_options
         data = collect(args.teacher, args.envs, args.steps, args.noise, options["size"],
