@@ -73,6 +73,8 @@
 #                    envs (5.5 %) act with the scripted oracle, which reads the state (--train.demo_envs 7
 #                    --env.include_state true --env.held 0 --env.pregrasp 0 --env.above 0); SLAC reads only
 #                    the pixels, and evaluation uses the agent alone
+#   slac_demos_cmw:S the slac_demos job whose model also descends the critics' TD loss
+#                    (--agent.critic_model_weight 1000), so its encoder learns what the values need
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -171,6 +173,8 @@ for job in "${jobs[@]}"; do
     slac_n3) args=(--env stack_pixels --agent slac --preset gpu --agent.n_step 3) ;;
     slac_demos) args=(--env stack_pixels --agent slac --preset gpu --train.demo_envs 7 --env.include_state true
                       --env.held 0 --env.pregrasp 0 --env.above 0) ;;
+    slac_demos_cmw) args=(--env stack_pixels --agent slac --preset gpu --train.demo_envs 7 --env.include_state true
+                          --env.held 0 --env.pregrasp 0 --env.above 0 --agent.critic_model_weight 1000) ;;
     slac_n64) args=(--env stack_pixels --agent slac --preset gpu --env.triplet 1 --train.num_envs 64
                     --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
                     --agent.pretrain_steps 10000 --train.total_steps 2048000 --train.eval_every 64000

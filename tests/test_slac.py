@@ -146,6 +146,29 @@ def test_network_output_shapes_and_dtypes(state, batch):
     assert q1.shape == q2.shape == (b,) and q1.dtype == jnp.float32
 
 
+def test_critic_model_weight_trains_the_model_on_the_critics_loss(state, batch):
+    # With the weight on, the model's step also descends the critics' TD loss through the latent they read:
+    # that loss, under the stepped model, falls below the one the ELBO's step alone leaves. The actor-critic
+    # step is the same either way, and pre-training leaves the critics' loss out.
+    on = state.replace(config=dataclasses.replace(CFG, critic_model_weight=1e4))
+    key = jax.random.PRNGKey(7)
+    step = jax.jit(slac.update)
+    off_next, _ = step(state, batch, key)
+    on_next, _ = step(on, batch, key)
+    sub = jax.tree.map(lambda x: x[:, :CFG.model_batch_size], batch)
+    k_model = jax.random.split(key)[0]  # update's key for the model step, whose critics' term folds in 1
+    td = jax.jit(lambda params: slac.critic_model_loss(params, state, sub, jax.random.fold_in(k_model, 1)))
+    assert float(td(on_next.model)) < min(float(td(off_next.model)), float(td(state.model)))
+    for name in ("actor", "critic", "target_critic", "log_alpha"):
+        assert jax.tree.all(jax.tree.map(jnp.array_equal, getattr(on_next, name), getattr(off_next, name)))
+    assert not jax.tree.all(jax.tree.map(jnp.array_equal, on_next.model, off_next.model))
+    pretrain = jax.jit(slac.pretrain_update)
+    assert jax.tree.all(jax.tree.map(jnp.array_equal, pretrain(on, batch, key)[0].model,
+                                     pretrain(state, batch, key)[0].model))
+    with pytest.raises(ValueError, match="critic_model_weight=-1.0 is not valid"):
+        slac.Config(critic_model_weight=-1.0)
+
+
 def test_elbo_rises_on_fixed_batch(state, batch):
     losses, elbo_terms = [], []
     s = state

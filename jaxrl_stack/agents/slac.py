@@ -115,6 +115,14 @@ class Config:
     Q(z_{H-n}, a_{H-n}) against sum_k gamma^k r + gamma^n V(z_H) along the sequence's last n steps; a
     sequence with an episode start inside those steps is left out of the critics' loss, and of the
     actor's, which is trained on the last step as with 1."""
+    critic_model_weight: float = 0.0
+    """Weight of the critics' TD loss in the latent model's update. With > 0 that loss, on the model's batch
+    (the first model_batch_size sequences), also trains the encoder and the posterior through the latent
+    the critics read, so the model learns what the values need as well as what the images hold (the
+    encoder of the critic trains in SAC-AE and DrQ); the critics' own step is unchanged. 0, the paper's:
+    the model learns from the images and rewards alone, which on stacking leaves the gripper's place
+    relative to red out of its latent (experiments/slac_probe.py). The ELBO sums its log-likelihood over
+    every pixel of a sequence, so the critics' loss needs a weight in the hundreds or more to count."""
     decoder_upsample: str = "subpixel"
     """How the decoder's stride-2 layers are computed: "subpixel" (networks.SubpixelConvTranspose)
     or "transpose" (flax's ConvTranspose, on a zero-dilated input). Same parameters and function;
@@ -127,6 +135,9 @@ class Config:
                 or not 1 <= self.n_step <= self.history_length:
             raise ValueError(f"agent.n_step={self.n_step!r} is not valid; valid choices: an integer from 1 to "
                              f"agent.history_length ({self.history_length})")
+        if not self.critic_model_weight >= 0:
+            raise ValueError(f"agent.critic_model_weight={self.critic_model_weight!r} is not valid; valid choices: "
+                             "a number >= 0")
         if self.decoder_upsample not in UPSAMPLES:
             raise ValueError(f"agent.decoder_upsample={self.decoder_upsample!r} is not valid; "
                              f"valid: {', '.join(UPSAMPLES)}")
@@ -445,26 +456,44 @@ def model_loss(params, state: AgentState, batch, key):
     return loss, metrics
 
 
-def _model_step(state: AgentState, batch, key):
+def critic_model_loss(params, state: AgentState, batch, key):
+    """The critics' TD loss (as in actor_critic_update) as a function of the latent model's parameters:
+    its gradient reaches the model through the latent the critics read, z_{H-n}; critic_loss holds the
+    bootstrap target fixed."""
+    cfg = state.config
+    _, actor, critic = build_networks(cfg, state.spec)
+    k_latent, k_critic = jax.random.split(key)
+    inputs = actor_critic_inputs(state.replace(model=params), batch, k_latent, critic_grad=True)
+    tr = dict(obs=inputs["critic_z"], next_obs=inputs["next_z"], next_policy_obs=inputs["next_x"],
+              action=inputs["action"], reward=inputs["reward"], discount=inputs["discount"], weight=inputs["weight"])
+    return ac.critic_loss(state.critic, state, actor, critic, tr, k_critic, scale=0.5)[0]
+
+
+def _model_step(state: AgentState, batch, key, with_critic: bool = True):
+    """One model update on the first model_batch_size sequences: the ELBO's gradient, plus the critics'
+    (critic_model_weight) when with_critic, which pre-training, before the critics learn, leaves out."""
     cfg = state.config
     sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
     grads, metrics = jax.grad(model_loss, has_aux=True)(state.model, state, sub, key)
+    if with_critic and cfg.critic_model_weight > 0:
+        critic_grads = jax.grad(critic_model_loss)(state.model, state, sub, jax.random.fold_in(key, 1))
+        grads = jax.tree.map(lambda g, c: g + cfg.critic_model_weight * c, grads, critic_grads)
     model, model_opt = ac.apply_gradients(optimizer(cfg, cfg.model_lr), grads, state.model_opt, state.model)
     state = state.replace(model=model, model_opt=model_opt, model_step=state.model_step + 1)
     return state, metrics
 
 
 def pretrain_update(state: AgentState, batch, key):
-    """One model-only update (the phase between warm-up and acting with the learned policy)."""
-    return _model_step(state, batch, key)
+    """One model-only update (the phase between warm-up and acting with the learned policy), on the ELBO alone."""
+    return _model_step(state, batch, key, with_critic=False)
 
 
 # ----------------------------------------------------------------------------- actor-critic
 
 
-def actor_critic_inputs(state: AgentState, batch, key):
+def actor_critic_inputs(state: AgentState, batch, key, critic_grad: bool = False):
     """Posterior latents and actor inputs for the last transition of each sequence, and the critics'
-    n-step transition that ends there (no gradient into the model)."""
+    n-step transition that ends there (no gradient into the model, but into critic_z with critic_grad)."""
     cfg, spec = state.config, state.spec
     model, _, _ = build_networks(cfg, spec)
     h = cfg.history_length
@@ -472,7 +501,8 @@ def actor_critic_inputs(state: AgentState, batch, key):
     features = model.apply(state.model, images, method=LatentModel.encode)  # [L, B, F]
     first = batch["first"]
     z1, z2, _, _ = posterior(model, state.model, features, batch["action"], key, filter_starts(cfg, first))
-    z = jax.lax.stop_gradient(jnp.concatenate([z1, z2], -1))
+    z_model = jnp.concatenate([z1, z2], -1)
+    z = jax.lax.stop_gradient(z_model)
     features = jax.lax.stop_gradient(jnp.moveaxis(features, 0, 1))  # [B, L, F]
     actions = jnp.moveaxis(batch["action"], 0, 1)  # [B, L, A]
     first = jnp.moveaxis(first, 0, 1)  # [B, L]
@@ -482,7 +512,7 @@ def actor_critic_inputs(state: AgentState, batch, key):
         z=z[h - 1], next_z=z[h],
         x=actor_input(*_window(features[:, :h], actions[:, :h - 1], first[:, :h])),
         next_x=actor_input(*_window(features[:, 1:], actions[:, 1:h], first[:, 1:])),
-        critic_z=z[s],
+        critic_z=z_model[s] if critic_grad else z[s],
         action=batch["action"][s],
         reward=jnp.sum(powers * batch["reward"][s + 1:h + 1], 0) * cfg.reward_scale,
         discount=cfg.gamma ** n * (1.0 - batch["terminal"][h]),
