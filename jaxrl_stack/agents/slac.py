@@ -118,11 +118,12 @@ class Config:
     critic_model_weight: float = 0.0
     """Weight of the critics' TD loss in the latent model's update. With > 0 that loss, on the model's batch
     (the first model_batch_size sequences), also trains the encoder and the posterior through the latent
-    the critics read, so the model learns what the values need as well as what the images hold (the
-    encoder of the critic trains in SAC-AE and DrQ); the critics' own step is unchanged. 0, the paper's:
-    the model learns from the images and rewards alone, which on stacking leaves the gripper's place
-    relative to red out of its latent (experiments/slac_probe.py). The ELBO sums its log-likelihood over
-    every pixel of a sequence, so the critics' loss needs a weight in the hundreds or more to count."""
+    the critics read, so the model learns what the values need as well as what the images hold, as the
+    critic's loss trains the encoder in SAC-AE and DrQ; the critics' own step is unchanged. 0, the
+    paper's: the model learns from the images and rewards alone, and may leave out of its latent what
+    acting needs but the pixels barely show (experiments/slac_probe.py measures what it holds). The ELBO
+    sums its log-likelihood over every pixel of a sequence, so the critics' loss needs a weight in the
+    hundreds or more to count."""
     decoder_upsample: str = "subpixel"
     """How the decoder's stride-2 layers are computed: "subpixel" (networks.SubpixelConvTranspose)
     or "transpose" (flax's ConvTranspose, on a zero-dilated input). Same parameters and function;
