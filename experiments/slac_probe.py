@@ -40,7 +40,15 @@ MOVES = 1e-3  # metres: features whose std over the frames is below this (blue's
 
 def latents(state, pixels, actions, seed: int = 0):
     """Encoder features [T, N, F] and filtered latents [T, N, Z] of a SLAC agent state over whole episodes:
-    pixels [T, N, ...] uint8, actions [T, N, A] (the action taken at each frame)."""
+    pixels [T, N, ...] uint8, actions [T, N, A] (the action taken at each frame). One compiled program
+    serves every state of one config: the parameters are its arguments, not its constants."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.jit(_filter)(state, jnp.asarray(pixels), jnp.asarray(actions), jax.random.PRNGKey(seed))
+
+
+def _filter(state, pixels, actions, key):
     import jax
     import jax.numpy as jnp
 
@@ -48,25 +56,19 @@ def latents(state, pixels, actions, seed: int = 0):
 
     model, _, _ = slac.build_networks(state.config, state.spec)
     params = state.model
+    images = slac.model_images(pixels, state.spec)
+    features = jax.vmap(lambda x: model.apply(params, x, method=slac.LatentModel.encode))(images)
+    k0, k_rest = jax.random.split(key)
+    z1, z2, _, _ = model.apply(params, features[0], k0, method=slac.LatentModel.first_posterior)
 
-    @jax.jit
-    def run(pixels, actions):
-        images = slac.model_images(pixels, state.spec)
-        features = jax.vmap(lambda x: model.apply(params, x, method=slac.LatentModel.encode))(images)
-        k0, k_rest = jax.random.split(jax.random.PRNGKey(seed))
-        z1, z2, _, _ = model.apply(params, features[0], k0, method=slac.LatentModel.first_posterior)
+    def step(z2_prev, inputs):
+        feature, action_prev, key = inputs
+        z1, z2, _, _ = model.apply(params, feature, z2_prev, action_prev, key, method=slac.LatentModel.next_posterior)
+        return z2, jnp.concatenate([z1, z2], -1)
 
-        def step(z2_prev, inputs):
-            feature, action_prev, key = inputs
-            z1, z2, _, _ = model.apply(params, feature, z2_prev, action_prev, key,
-                                       method=slac.LatentModel.next_posterior)
-            return z2, jnp.concatenate([z1, z2], -1)
-
-        keys = jax.random.split(k_rest, features.shape[0] - 1)
-        _, rest = jax.lax.scan(step, z2, (features[1:], actions[:-1], keys))
-        return features, jnp.concatenate([jnp.concatenate([z1, z2], -1)[None], rest], 0)
-
-    return run(jnp.asarray(pixels), jnp.asarray(actions))
+    keys = jax.random.split(k_rest, features.shape[0] - 1)
+    _, rest = jax.lax.scan(step, z2, (features[1:], actions[:-1], keys))
+    return features, jnp.concatenate([jnp.concatenate([z1, z2], -1)[None], rest], 0)
 
 
 def dagger_features(state, pixels):
@@ -76,15 +78,12 @@ def dagger_features(state, pixels):
 
     from jaxrl_stack.agents import dagger
 
-    net = dagger.network(state.config, state.spec)
-    params = dagger.acting_params(state)
-
-    @jax.jit
-    def run(pixels):
+    def run(state, pixels):  # the parameters as arguments, not constants
+        net, params = dagger.network(state.config, state.spec), dagger.acting_params(state)
         images = jax.vmap(lambda p: dagger.policy_input(state, {"pixels": p}))(pixels)
         return jax.vmap(lambda x: net.apply(params, x, method=lambda m, x: m.encoder(x)))(images)
 
-    return run(jnp.asarray(pixels))
+    return jax.jit(run)(state, jnp.asarray(pixels))
 
 
 def _standardised(inputs, train, test):
@@ -118,20 +117,25 @@ def mlp_predict(x_train, y_train, x_test, steps: int, seed: int = 0, hidden: int
     k1, k2, k_draw = jax.random.split(jax.random.PRNGKey(seed), 3)
     params = {"w1": jax.random.normal(k1, (x.shape[1], hidden)) * np.sqrt(2.0 / x.shape[1]), "b1": jnp.zeros(hidden),
               "w2": jax.random.normal(k2, (hidden, y.shape[1])) * np.sqrt(1.0 / hidden), "b2": jnp.zeros(y.shape[1])}
-    forward = lambda p, x: jax.nn.relu(x @ p["w1"] + p["b1"]) @ p["w2"] + p["b2"]  # noqa: E731
     tx = optax.adam(1e-3)
 
-    @jax.jit
-    def fit(params, opt_state, index):
-        loss = lambda p: jnp.mean((forward(p, x[index]) - y[index]) ** 2)  # noqa: E731
-        grads = jax.grad(loss)(params)
-        updates, opt_state = tx.update(grads, opt_state)
-        return optax.apply_updates(params, updates), opt_state
+    def fit(params, opt_state, x, y, indices):  # every step in one program, the frames as arguments
+        def one(carry, index):
+            params, opt_state = carry
+            grads = jax.grad(lambda p: jnp.mean((_mlp(p, x[index]) - y[index]) ** 2))(params)
+            updates, opt_state = tx.update(grads, opt_state)
+            return (optax.apply_updates(params, updates), opt_state), None
+        return jax.lax.scan(one, (params, opt_state), indices)[0][0]
 
-    opt_state = tx.init(params)
-    for index in jax.random.randint(k_draw, (steps, min(batch, len(x))), 0, len(x)):
-        params, opt_state = fit(params, opt_state, index)
-    return np.asarray(forward(params, jnp.asarray(x_test, jnp.float32)), np.float64) * std + mean
+    indices = jax.random.randint(k_draw, (steps, min(batch, len(x))), 0, len(x))
+    params = jax.jit(fit)(params, tx.init(params), x, y, indices)
+    return np.asarray(_mlp(params, jnp.asarray(x_test, jnp.float32)), np.float64) * std + mean
+
+
+def _mlp(params, x):
+    import jax
+
+    return jax.nn.relu(x @ params["w1"] + params["b1"]) @ params["w2"] + params["b2"]
 
 
 def group_scores(predicted, targets, train, test) -> dict:

@@ -152,9 +152,8 @@ def test_critic_model_weight_trains_the_model_on_the_critics_loss(state, batch):
     # step is the same either way, and pre-training leaves the critics' loss out.
     on = state.replace(config=dataclasses.replace(CFG, critic_model_weight=1e4))
     key = jax.random.PRNGKey(7)
-    step = jax.jit(slac.update)
-    off_next, _ = step(state, batch, key)
-    on_next, _ = step(on, batch, key)
+    off_next, _ = UPDATE(state, batch, key)  # the module's one trace of update
+    on_next, _ = jax.jit(slac.update)(on, batch, key)
     sub = jax.tree.map(lambda x: x[:, :CFG.model_batch_size], batch)
     k_model = jax.random.split(key)[0]  # update's key for the model step, whose critics' term folds in 1
     td = jax.jit(lambda params: slac.critic_model_loss(params, state, sub, jax.random.fold_in(k_model, 1)))

@@ -53,7 +53,24 @@ def _slac_run_folder(folder: Path, agent: str = "slac") -> Path:
     return folder
 
 
-def test_main_probes_trained_and_initial_models_and_a_dagger_encoder(tmp_path, capsys):
+def test_main_probes_trained_and_initial_models_and_a_dagger_encoder(tmp_path, capsys, monkeypatch):
+    # The teacher's episodes are random frames of the env's shapes here: playing them is pixel_probe.collect's,
+    # tested in test_pixel_probe.py; what is tested is that every model and readout reads them.
+    import envs
+    import pixel_probe
+
+    asked = []
+
+    def frames(teacher, num_envs, steps, noise, size, seed=0, triplet=1):
+        asked.append((teacher, num_envs, steps, size, triplet))
+        spec = envs.spec(envs.make("stack_pixels", include_state=True, size=size, triplet=triplet))
+        rng = np.random.default_rng(0)
+        return (rng.integers(0, 256, (steps, num_envs) + spec.obs["pixels"].shape, dtype=np.uint8),
+                rng.normal(size=(steps, num_envs) + spec.obs["state"].shape).astype(np.float32),
+                np.zeros((steps, num_envs), np.int32),
+                rng.uniform(-1, 1, (steps, num_envs, spec.action_size)).astype(np.float32))
+
+    monkeypatch.setattr(pixel_probe, "collect", frames)
     run_dir, imitation = _slac_run_folder(tmp_path / "slac"), _slac_run_folder(tmp_path / "dagger", "dagger")
     assert slac_probe.main(["--run-dir", str(run_dir), "--envs", "3", "--test-envs", "1", "--steps", "12",
                             "--ridge", "1e-3", "1e-1", "--mlp-steps", "2", "--dagger", str(imitation)]) == 0
@@ -66,6 +83,7 @@ def test_main_probes_trained_and_initial_models_and_a_dagger_encoder(tmp_path, c
                                                           ("init", "features"), ("init", "latent"),
                                                           ("dagger", "features")}
     assert all(r["frames"] == 36 and np.isfinite(r["rmse"]) for r in rows)
+    assert asked == [("oracle", 3, 12, 16, 1)]  # the run's own image size and triplet
     # A folder of another agent is one line naming it.
     assert slac_probe.main(["--run-dir", str(imitation)]) == 2
     assert "holds a dagger run on stack_pixels; valid choices: a slac run" in capsys.readouterr().err
