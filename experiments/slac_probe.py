@@ -78,12 +78,17 @@ def dagger_features(state, pixels):
 
     from jaxrl_stack.agents import dagger
 
-    def run(state, pixels):  # the parameters as arguments, not constants
-        net, params = dagger.network(state.config, state.spec), dagger.acting_params(state)
-        images = jax.vmap(lambda p: dagger.policy_input(state, {"pixels": p}))(pixels)
-        return jax.vmap(lambda x: net.apply(params, x, method=lambda m, x: m.encoder(x)))(images)
+    return jax.jit(_dagger_encode)(state, jnp.asarray(pixels))
 
-    return jax.jit(run)(state, jnp.asarray(pixels))
+
+def _dagger_encode(state, pixels):  # the parameters as arguments, not constants
+    import jax
+
+    from jaxrl_stack.agents import dagger
+
+    net, params = dagger.network(state.config, state.spec), dagger.acting_params(state)
+    images = jax.vmap(lambda p: dagger.policy_input(state, {"pixels": p}))(pixels)
+    return jax.vmap(lambda x: net.apply(params, x, method=lambda m, x: m.encoder(x)))(images)
 
 
 def _standardised(inputs, train, test):
@@ -110,26 +115,32 @@ def mlp_predict(x_train, y_train, x_test, steps: int, seed: int = 0, hidden: int
     import jax
     import jax.numpy as jnp
     import numpy as np
-    import optax
 
     mean, std = y_train.mean(0), y_train.std(0) + 1e-6
     x, y = jnp.asarray(x_train, jnp.float32), jnp.asarray((y_train - mean) / std, jnp.float32)
     k1, k2, k_draw = jax.random.split(jax.random.PRNGKey(seed), 3)
     params = {"w1": jax.random.normal(k1, (x.shape[1], hidden)) * np.sqrt(2.0 / x.shape[1]), "b1": jnp.zeros(hidden),
               "w2": jax.random.normal(k2, (hidden, y.shape[1])) * np.sqrt(1.0 / hidden), "b2": jnp.zeros(y.shape[1])}
+    indices = jax.random.randint(k_draw, (steps, min(batch, len(x))), 0, len(x))
+    params = jax.jit(_mlp_fit)(params, x, y, indices)
+    return np.asarray(_mlp(params, jnp.asarray(x_test, jnp.float32)), np.float64) * std + mean
+
+
+def _mlp_fit(params, x, y, indices):
+    """Adam (1e-3) on the squared error, one step per row of indices, every step in one program."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
     tx = optax.adam(1e-3)
 
-    def fit(params, opt_state, x, y, indices):  # every step in one program, the frames as arguments
-        def one(carry, index):
-            params, opt_state = carry
-            grads = jax.grad(lambda p: jnp.mean((_mlp(p, x[index]) - y[index]) ** 2))(params)
-            updates, opt_state = tx.update(grads, opt_state)
-            return (optax.apply_updates(params, updates), opt_state), None
-        return jax.lax.scan(one, (params, opt_state), indices)[0][0]
+    def one(carry, index):
+        params, opt_state = carry
+        grads = jax.grad(lambda p: jnp.mean((_mlp(p, x[index]) - y[index]) ** 2))(params)
+        updates, opt_state = tx.update(grads, opt_state)
+        return (optax.apply_updates(params, updates), opt_state), None
 
-    indices = jax.random.randint(k_draw, (steps, min(batch, len(x))), 0, len(x))
-    params = jax.jit(fit)(params, tx.init(params), x, y, indices)
-    return np.asarray(_mlp(params, jnp.asarray(x_test, jnp.float32)), np.float64) * std + mean
+    return jax.lax.scan(one, (params, tx.init(params)), indices)[0][0]
 
 
 def _mlp(params, x):

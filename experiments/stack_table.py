@@ -97,12 +97,13 @@ def oracle(triplet: int, episodes: int, seed: int = 0) -> dict:
     import jax
 
     from jaxrl_stack import config, train
+    from jaxrl_stack.cli import EPISODE_KEY_OFFSET
 
     run = config.resolve("stack", "oracle", seed, {"env.triplet": str(triplet), "train.eval_episodes": str(episodes)},
                          profile=None)
     _, module, spec, program = train.build(run)
     state = module.init(jax.random.PRNGKey(seed), spec, run.agent_config)
-    out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(seed + 20_000)))
+    out = jax.device_get(jax.jit(program.evaluate)(state, jax.random.PRNGKey(seed + EPISODE_KEY_OFFSET)))
     return dict(success_rate=float(out["eval_success"]), return_mean=float(out["eval_return"]))
 
 

@@ -475,10 +475,15 @@ def _model_step(state: AgentState, batch, key, with_critic: bool = True):
     (critic_model_weight) when with_critic, which pre-training, before the critics learn, leaves out."""
     cfg = state.config
     sub = jax.tree.map(lambda x: x[:, :cfg.model_batch_size], batch)
-    grads, metrics = jax.grad(model_loss, has_aux=True)(state.model, state, sub, key)
-    if with_critic and cfg.critic_model_weight > 0:
-        critic_grads = jax.grad(critic_model_loss)(state.model, state, sub, jax.random.fold_in(key, 1))
-        grads = jax.tree.map(lambda g, c: g + cfg.critic_model_weight * c, grads, critic_grads)
+
+    def loss(params):  # one backward pass through the encoder for both terms
+        elbo_loss, metrics = model_loss(params, state, sub, key)
+        if with_critic and cfg.critic_model_weight > 0:
+            elbo_loss = elbo_loss + cfg.critic_model_weight * critic_model_loss(params, state, sub,
+                                                                                jax.random.fold_in(key, 1))
+        return elbo_loss, metrics
+
+    grads, metrics = jax.grad(loss, has_aux=True)(state.model)
     model, model_opt = ac.apply_gradients(optimizer(cfg, cfg.model_lr), grads, state.model_opt, state.model)
     state = state.replace(model=model, model_opt=model_opt, model_step=state.model_step + 1)
     return state, metrics
