@@ -39,7 +39,8 @@
 #   tdmpc_curriculum:S the tdmpc_prior job with the sac preset's curriculum instead of demonstrations
 #                    (--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)
 #   tdmpc_curriculum_norm:S the tdmpc_curriculum job with standardised observations (--agent.obs_norm true)
-#   tdmpc_curriculum_n3:S the tdmpc_curriculum job with 3-step TD targets (--agent.n_step 3), as the sac preset
+#   tdmpc_curriculum_n3:S the tdmpc_curriculum job with 3-step TD targets (--agent.n_step 3), as the sac preset;
+#                    its evaluations also score the noisy policy prior that acts in training (--train.eval_sampled true)
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
 #                    frames per vectorised step
@@ -143,7 +144,8 @@ for job in "${jobs[@]}"; do
     tdmpc_prior) args=("${tdmpc_wide[@]}" --train.demo_envs 52) ;;
     tdmpc_curriculum) args=("${tdmpc_wide[@]}" "${curriculum[@]}") ;;
     tdmpc_curriculum_norm) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.obs_norm true) ;;
-    tdmpc_curriculum_n3) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.n_step 3) ;;
+    tdmpc_curriculum_n3) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.n_step 3
+                          --train.eval_sampled true) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
