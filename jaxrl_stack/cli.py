@@ -238,9 +238,11 @@ def _eval(args, rest):
     """The run's checkpoint on its saved config, with only the given --env.NAME options changed. A sweep's
     folder evaluates every seed's checkpoint in one vmapped program, each seed as `--run-dir D/seed_N` does."""
     overrides = parse_overrides(rest)
+    acting = _acting_options(Path(args.run_dir))
     for key in overrides:
-        if not key.startswith("env."):
-            raise ConfigError(f"eval changes env options only (--env.NAME VALUE); --{key} is fixed by the trained "
+        if not key.startswith("env.") and key not in acting:
+            also = "".join(f", --{k} VALUE" for k in acting)
+            raise ConfigError(f"eval changes env options (--env.NAME VALUE{also}); --{key} is fixed by the trained "
                               f"run in {args.run_dir}")
     if args.episodes < 1:
         raise ConfigError(f"--episodes {args.episodes} must be >= 1")
@@ -253,7 +255,7 @@ def _eval(args, rest):
                           else "--video-seed picks the episode of --video; give --video too")
     run_dir = Path(args.run_dir)
     run, seeds = eval_config(run_dir, overrides, args.episodes)
-    changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides}
+    changed = {key[len("env."):]: run.env_options[key[len("env."):]] for key in overrides if key.startswith("env.")}
     if args.ensemble is not None:
         return _eval_ensemble(args, run_dir, run, overrides, changed)
     if seeds and args.video:
@@ -304,6 +306,19 @@ def _eval(args, rest):
     if args.video:
         _print_video(results[0])
     return 0
+
+
+def _acting_options(run_dir: Path) -> list[str]:
+    """The saved agent's options that eval may change ("agent.eval_plan" for TD-MPC): none when the folder
+    holds no readable config, which eval_config then reports in one line."""
+    from jaxrl_stack import agents
+
+    try:
+        seed_folder = sweep_seed_folder(run_dir)
+        name = read_run_json(seed_folder[0] if seed_folder else run_dir)["agent"]
+        return [f"agent.{k}" for k in agents.get(name).eval_options]
+    except (ConfigError, ValueError, KeyError, TypeError):
+        return []
 
 
 EPISODE_KEY_OFFSET = 20_000  # eval's episodes come from PRNGKey(episode seed + this)

@@ -133,13 +133,26 @@ def test_eval_refuses_bad_env_options_and_other_groups(capsys, tmp_path, no_comp
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplets", "2"])
     assert re.search(r"unknown option env.triplets for env 'stack'; valid options: .*triplet", line), line
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.hidden", "8"])
-    assert "eval changes env options only" in line, line
+    assert re.search(r"eval changes env options \(--env.NAME VALUE\); --agent.hidden is fixed", line), line
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--env.triplet", "2"])
     assert re.search(r"no checkpoint in ", line), line
     (run_dir / "checkpoint").mkdir()
     (run_dir / "checkpoint" / "_METADATA").write_text("{not json")
     line = _err(capsys, ["eval", "--run-dir", str(run_dir)])
     assert "the checkpoint in " in line and "cannot be restored" in line, line
+
+
+def test_eval_changes_the_acting_options_an_agent_names(capsys, tmp_path, no_compile):
+    """TD-MPC's eval_plan may change at evaluation; its other options and a bad value are one line each."""
+    run_dir = _saved_run(tmp_path, "toy_point", "tdmpc")
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.eval_plan", "false"])
+    assert re.search(r"no checkpoint in ", line), line  # the option was accepted; the folder has no checkpoint
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.eval_plan", "sometimes"])
+    assert "agent.eval_plan" in line and "sometimes" in line, line
+    line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.horizon", "3"])
+    assert re.search(r"eval changes env options \(--env.NAME VALUE, --agent.eval_plan VALUE\); --agent.horizon", line), line
+    run, _ = cli.eval_config(run_dir, {"agent.eval_plan": "false"}, 2)
+    assert run.agent_config.eval_plan is False and run.agent_config.horizon == resolve("toy_point", "tdmpc").agent_config.horizon
 
 
 def test_train_and_eval_end_to_end(tmp_path, capsys):

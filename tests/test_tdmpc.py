@@ -1,4 +1,6 @@
 """TD-MPC: the planner on an analytic model, TOLD learning, tracing, warm starts and shapes."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -172,6 +174,12 @@ def test_policy_exploration_skips_the_planner():
     np.testing.assert_allclose(carry.mean[1, :-1], 0.9)
     planned, _ = jax.jit(lambda *a: tdmpc.act(*a, False))(state, stale, obs, first, key)
     assert np.abs(np.asarray(planned - expected)).max() > 1e-3
+    # eval_plan off: evaluation acts with the prior's mean, which is not the planner's mean.
+    prior_state = tdmpc.init(jax.random.PRNGKey(0), SPEC, dataclasses.replace(config, eval_plan=False))
+    greedy, carry = jax.jit(lambda *a: tdmpc.act(*a, False))(prior_state, stale, obs, first, key)
+    np.testing.assert_allclose(greedy, jnp.clip(prior, -1.0, 1.0), atol=1e-6)
+    np.testing.assert_allclose(carry.mean[0], 0.0)
+    assert np.abs(np.asarray(planned - greedy)).max() > 1e-3
 
 
 def test_tdmpc2_switches_share_the_code_path():

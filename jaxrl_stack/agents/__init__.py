@@ -32,6 +32,9 @@ Optional, with the default that an agent without the feature needs:
     needs_state: bool: the agent reads obs["state"] of a dict observation (a flat observation is the
         state itself), so config.resolve refuses, in one line naming the env option that adds it, a
         pixel env that gives none. Default: False.
+    eval_options: tuple of Config field names that change only how the trained agent acts in evaluation
+        (TD-MPC's eval_plan), so `jaxrl-stack eval --agent.NAME VALUE` may change them on a trained run.
+        Default: none.
 
 A new agent is one module plus one line in `_REGISTRY`.
 """
@@ -74,6 +77,7 @@ class Agent:
     pretrain_update: Callable | None = None
     crosses_episodes: Callable = within_episodes
     needs_state: bool = False
+    eval_options: tuple = ()
 
     def __post_init__(self):
         if self.pretrain_steps is not no_pretraining and self.pretrain_update is None:

@@ -65,7 +65,10 @@ class Config:
     plan_explore: bool = True
     """Training actions come from the planner (True, as in TD-MPC), or from the policy prior plus
     Gaussian noise of the planner's std floor (False), which skips MPPI in the training step; evaluation
-    always plans. Off, training at many envs costs an encoder and a policy pass per env step."""
+    plans unless eval_plan is off. Off, training at many envs costs an encoder and a policy pass per env step."""
+    eval_plan: bool = True
+    """Evaluation acts with the planner's mean (True, as in TD-MPC) or with the policy prior's mean (False),
+    which skips MPPI. An acting option: `jaxrl-stack eval --agent.eval_plan false` changes it on a trained run."""
     # Learning.
     batch_size: int = 512
     """Sub-trajectories per gradient update."""
@@ -356,7 +359,7 @@ def _warm_start(carry: ActorCarry, first):
 
 def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
     """Plans for all envs; explore: an elite drawn by score plus std noise (or the noisy policy prior, with
-    plan_explore off); otherwise the planner's mean."""
+    plan_explore off); otherwise the planner's mean (or the policy prior's, with eval_plan off)."""
     c = state.config
     world, policy = build_networks(state.config, state.spec)
     wp, pp = state.world, state.policy
@@ -377,6 +380,8 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
         prior = policy.apply(pp, z)
         action = prior + _std_floor(c, state.step) * jax.random.normal(key, prior.shape)
         return jnp.clip(action, -1.0, 1.0), ActorCarry(mean=init_mean)
+    if not explore and not c.eval_plan:
+        return jnp.clip(policy.apply(pp, z), -1.0, 1.0), ActorCarry(mean=init_mean)
     k_plan, k_pick, k_noise = jax.random.split(key, 3)
     mean, std, elites, score = plan(c, z, init_mean, _std_floor(c, state.step), k_plan, dynamics, terminal_value,
                                     policy_action)
@@ -485,4 +490,5 @@ def update(state: AgentState, batch, key):
 
 AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
               batch_size=batch_size, init_carry=init_carry, observe=observe, pretrain_steps=pretrain_steps,
-              pretrain_update=update)  # seed updates are ordinary updates
+              pretrain_update=update,  # seed updates are ordinary updates
+              eval_options=("eval_plan",))
