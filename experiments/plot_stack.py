@@ -5,7 +5,8 @@
         --out docs/stack_success.png
 
 Each run is a metrics.csv (columns env_steps, wall_time, eval_success) with an optional label after a
-colon. The released RGB-Stacking teacher's success on the same triplet is drawn as a dashed line
+colon, and optionally another success column after a second colon (`run.csv:TD-MPC prior:eval_success_sampled`,
+the exploring policy's evaluations of `--train.eval_sampled true`). The released RGB-Stacking teacher's success on the same triplet is drawn as a dashed line
 (`--anchor`, default 77.7 %, triplet 1).
 """
 from __future__ import annotations
@@ -15,19 +16,19 @@ import csv
 from pathlib import Path
 
 
-def read_run(path: Path):
-    """(env_steps, wall_time, success %) of one metrics.csv, evaluations only."""
+def read_run(path: Path, column: str = "eval_success"):
+    """(env_steps, wall_time, success %) of one metrics.csv, evaluations only, success from `column`."""
     with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if r.get("eval_success") not in (None, "")]
+        rows = [r for r in csv.DictReader(f) if r.get(column) not in (None, "")]
     if not rows:
-        raise SystemExit(f"error: {path} has no eval_success rows")
+        raise SystemExit(f"error: {path} has no {column} rows")
     return ([float(r["env_steps"]) for r in rows], [float(r["wall_time"]) for r in rows],
-            [100.0 * float(r["eval_success"]) for r in rows])
+            [100.0 * float(r[column]) for r in rows])
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("runs", nargs="+", metavar="CSV[:LABEL]")
+    p.add_argument("runs", nargs="+", metavar="CSV[:LABEL[:COLUMN]]")
     p.add_argument("--anchor", type=float, default=77.7, help="published success %% drawn as a line")
     p.add_argument("--anchor-label", default="RGB-Stacking teacher, triplet 1")
     p.add_argument("--title", default="Stacking, triplet 1: evaluation success (100 episodes)")
@@ -40,8 +41,9 @@ def main(argv=None):
 
     fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(10, 4.6), sharey=True)
     for spec in args.runs:
-        path, _, label = spec.partition(":")
-        steps, wall, success = read_run(Path(path))
+        path, _, rest = spec.partition(":")
+        label, _, column = rest.partition(":")
+        steps, wall, success = read_run(Path(path), column or "eval_success")
         label = label or Path(path).stem
         by_steps.plot([s / 1e6 for s in steps], success, marker="o", label=label)
         by_time.plot([w / 60 for w in wall], success, marker="o", label=label)
