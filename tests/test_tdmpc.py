@@ -182,6 +182,33 @@ def test_policy_exploration_skips_the_planner():
     assert np.abs(np.asarray(planned - greedy)).max() > 1e-3
 
 
+def test_prior_rollout_follows_the_policy_through_the_model():
+    actions = tdmpc.prior_rollout(Z, lambda z: optimal_policy(z, None), lambda z, a: point_mass(z, a), 3)
+    z, expected = Z, []
+    for _ in range(3):
+        a = optimal_policy(z, None)
+        expected.append(a)
+        z = point_mass(z, a)[0]
+    np.testing.assert_allclose(actions, jnp.stack(expected, axis=1), atol=1e-6)
+
+
+def test_planning_from_the_prior_stays_near_it():
+    """plan_from_prior with a small init_std: one MPPI iteration searches around the prior's roll-out, so the
+    planned action is the prior's to within that std; TD-MPC's warm start from zero with std 2 is not."""
+    config = dataclasses.replace(SMALL, iterations=1, mixture_coef=0.0)
+    near = dataclasses.replace(config, plan_from_prior=True, init_std=1e-3)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (N, OBS))
+    first, key = jnp.ones(N), jax.random.PRNGKey(2)
+    actions = {}
+    for name, c in (("td-mpc", config), ("near", near)):
+        state = tdmpc.init(jax.random.PRNGKey(0), SPEC, c)
+        actions[name], _ = jax.jit(lambda *a: tdmpc.act(*a, False))(state, tdmpc.init_carry(state, N), obs, first, key)
+    world, policy = tdmpc.build_networks(config, SPEC)
+    prior = jnp.clip(policy.apply(state.policy, world.apply(state.world, obs, method=tdmpc.World.encode)), -1, 1)
+    assert np.abs(np.asarray(actions["near"] - prior)).max() < 1e-2
+    assert np.abs(np.asarray(actions["td-mpc"] - prior)).max() > 0.1
+
+
 def test_tdmpc2_switches_share_the_code_path():
     config = tdmpc.Config(**{**SMALL.__dict__, "layer_norm_mish": True, "simnorm_dim": 4, "num_q": 5})
     state = tdmpc.init(jax.random.PRNGKey(0), SPEC, config)
@@ -200,6 +227,8 @@ def test_bad_config_names_the_value():
         tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(latent_dim=50, simnorm_dim=8))
     with pytest.raises(ValueError, match="num_elites"):
         tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(num_samples=8, num_elites=64))
+    with pytest.raises(ValueError, match=r"agent.init_std=3.0 must be in \(0, agent.max_std=2.0\]"):
+        tdmpc.init(jax.random.PRNGKey(0), SPEC, tdmpc.Config(init_std=3.0))
     pixels = EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((64, 64, 3), jnp.uint8)}, action_size=ACT, episode_length=10,
                      action_repeat=1)
     with pytest.raises(ValueError, match="state observations"):

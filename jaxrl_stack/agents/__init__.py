@@ -32,8 +32,9 @@ Optional, with the default that an agent without the feature needs:
     needs_state: bool: the agent reads obs["state"] of a dict observation (a flat observation is the
         state itself), so config.resolve refuses, in one line naming the env option that adds it, a
         pixel env that gives none. Default: False.
-    eval_options: tuple of Config field names that change only how the trained agent acts in evaluation
-        (TD-MPC's eval_plan), so `jaxrl-stack eval --agent.NAME VALUE` may change them on a trained run.
+    eval_options: tuple of Config field names that only change how the agent acts, not what it learned
+        (TD-MPC's eval_plan and planner settings), so `jaxrl-stack eval --agent.NAME VALUE` may change
+        them on a trained run.
         Default: none.
 
 A new agent is one module plus one line in `_REGISTRY`.

@@ -55,7 +55,13 @@ class Config:
     min_std: float = 0.05
     """Final lower bound of the planner std; also the policy's noise std in targets and roll-outs."""
     max_std: float = 2.0
-    """Initial and upper bound of the planner std."""
+    """Upper bound of the planner std."""
+    init_std: float = 2.0
+    """Std of each plan's first samples (TD-MPC: max_std). Small with plan_from_prior, so that the search
+    stays near the prior's actions."""
+    plan_from_prior: bool = False
+    """Each plan's sampling mean starts at the policy prior's roll-out through the model (its mean
+    actions) instead of at the previous plan shifted by one step (TD-MPC's warm start)."""
     std_start: float = 0.5
     """Lower bound of the planner std before any update; decays linearly to min_std."""
     std_decay_steps: int = 25_000
@@ -227,6 +233,8 @@ def init(key, spec, config: Config) -> AgentState:
     if not 1 <= config.num_elites <= config.num_samples + _num_pi_trajs(config):
         raise ValueError(f"agent.num_elites={config.num_elites} must be in [1, num_samples + policy roll-outs = "
                          f"{config.num_samples + _num_pi_trajs(config)}]")
+    if not 0.0 < config.init_std <= config.max_std:
+        raise ValueError(f"agent.init_std={config.init_std} must be in (0, agent.max_std={config.max_std}]")
     if config.horizon < 1 or config.iterations < 1:
         raise ValueError(f"agent.horizon={config.horizon} and agent.iterations={config.iterations} must be >= 1")
     if isinstance(config.n_step, bool) or not isinstance(config.n_step, int) or config.n_step < 1:
@@ -343,12 +351,21 @@ def plan(config: Config, z, init_mean, std_floor, key, dynamics, terminal_value,
         return (mean, new_std, elites, score), None
 
     mean0 = jnp.swapaxes(init_mean, 0, 1)  # [H, N, A]
-    std0 = jnp.full_like(mean0, c.max_std)
+    std0 = jnp.full_like(mean0, c.init_std)
     elites0 = jnp.zeros((horizon, n, c.num_elites, action_size), mean0.dtype)
     score0 = jnp.full((n, c.num_elites), 1.0 / c.num_elites, mean0.dtype)
     (mean, std, elites, score), _ = jax.lax.scan(iteration, (mean0, std0, elites0, score0),
                                                  jax.random.split(k_iter, c.iterations))
     return jnp.swapaxes(mean, 0, 1), jnp.swapaxes(std, 0, 1), jnp.transpose(elites, (1, 2, 0, 3)), score
+
+
+def prior_rollout(z, policy, dynamics, horizon: int):
+    """The policy's mean actions [N, H, A] along its own roll-out through the model from latents z [N, Z]."""
+    def body(zt, _):
+        a = jnp.clip(policy(zt), -1.0, 1.0)
+        return dynamics(zt, a)[0], a
+
+    return jnp.swapaxes(jax.lax.scan(body, z, None, length=horizon)[1], 0, 1)
 
 
 def _warm_start(carry: ActorCarry, first):
@@ -382,6 +399,8 @@ def act(state: AgentState, carry: ActorCarry, obs, first, key, explore: bool):
         return jnp.clip(action, -1.0, 1.0), ActorCarry(mean=init_mean)
     if not explore and not c.eval_plan:
         return jnp.clip(policy.apply(pp, z), -1.0, 1.0), ActorCarry(mean=init_mean)
+    if c.plan_from_prior:
+        init_mean = prior_rollout(z, lambda zt: policy.apply(pp, zt), dynamics, c.horizon)
     k_plan, k_pick, k_noise = jax.random.split(key, 3)
     mean, std, elites, score = plan(c, z, init_mean, _std_floor(c, state.step), k_plan, dynamics, terminal_value,
                                     policy_action)
@@ -491,4 +510,4 @@ def update(state: AgentState, batch, key):
 AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
               batch_size=batch_size, init_carry=init_carry, observe=observe, pretrain_steps=pretrain_steps,
               pretrain_update=update,  # seed updates are ordinary updates
-              eval_options=("eval_plan",))
+              eval_options=("eval_plan", "plan_from_prior", "init_std", "temperature"))
