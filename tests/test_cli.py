@@ -150,7 +150,8 @@ def test_eval_changes_the_acting_options_an_agent_names(capsys, tmp_path, no_com
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.eval_plan", "sometimes"])
     assert "agent.eval_plan" in line and "sometimes" in line, line
     line = _err(capsys, ["eval", "--run-dir", str(run_dir), "--agent.horizon", "3"])
-    assert re.search(r"eval changes env options \(--env.NAME VALUE, --agent.eval_plan VALUE\); --agent.horizon", line), line
+    assert re.search(r"eval changes env options \(--env.NAME VALUE, --agent.eval_plan VALUE, .*--agent.init_std VALUE"
+                     r".*\); --agent.horizon is fixed", line), line
     run, _ = cli.eval_config(run_dir, {"agent.eval_plan": "false"}, 2)
     assert run.agent_config.eval_plan is False and run.agent_config.horizon == resolve("toy_point", "tdmpc").agent_config.horizon
 
