@@ -6,8 +6,8 @@
 
 Each run is a metrics.csv (columns env_steps, wall_time, eval_success) with an optional label after a
 colon, and optionally another success column after a second colon (`run.csv:TD-MPC prior:eval_success_sampled`,
-the exploring policy's evaluations of `--train.eval_sampled true`). The released RGB-Stacking teacher's success on the same triplet is drawn as a dashed line
-(`--anchor`, default 77.7 %, triplet 1).
+the exploring policy's evaluations of `--train.eval_sampled true`). The released RGB-Stacking teacher's
+success on the same triplet is drawn as a dashed line (`--anchor`, default 77.7 %, triplet 1).
 """
 from __future__ import annotations
 

@@ -238,12 +238,6 @@ def _eval(args, rest):
     """The run's checkpoint on its saved config, with only the given --env.NAME options changed. A sweep's
     folder evaluates every seed's checkpoint in one vmapped program, each seed as `--run-dir D/seed_N` does."""
     overrides = parse_overrides(rest)
-    acting = _acting_options(Path(args.run_dir))
-    for key in overrides:
-        if not key.startswith("env.") and key not in acting:
-            also = "".join(f", --{k} VALUE" for k in acting)
-            raise ConfigError(f"eval changes env options (--env.NAME VALUE{also}); --{key} is fixed by the trained "
-                              f"run in {args.run_dir}")
     if args.episodes < 1:
         raise ConfigError(f"--episodes {args.episodes} must be >= 1")
     if args.video_size < 8:
@@ -306,19 +300,6 @@ def _eval(args, rest):
     if args.video:
         _print_video(results[0])
     return 0
-
-
-def _acting_options(run_dir: Path) -> list[str]:
-    """The saved agent's options that eval may change ("agent.eval_plan" for TD-MPC): none when the folder
-    holds no readable config, which eval_config then reports in one line."""
-    from jaxrl_stack import agents
-
-    try:
-        seed_folder = sweep_seed_folder(run_dir)
-        name = read_run_json(seed_folder[0] if seed_folder else run_dir)["agent"]
-        return [f"agent.{k}" for k in agents.get(name).eval_options]
-    except (ConfigError, ValueError, KeyError, TypeError):
-        return []
 
 
 EPISODE_KEY_OFFSET = 20_000  # eval's episodes come from PRNGKey(episode seed + this)
@@ -431,11 +412,20 @@ def eval_config(run_dir: Path, overrides: dict, episodes: int):
     """(the RunConfig that `eval` runs, its sweep's seed count or 0): the saved config with its training-only
     env options (a curriculum, triplet weights) at their defaults, as training's own evaluations run the task,
     then `overrides` ({"env.triplet": "3"}) applied, so that another triplet is valid for a run trained with
-    triplet weights."""
+    triplet weights. Besides env options, `overrides` may change only the agent's acting options
+    (`Agent.eval_options`); any other is a one-line ConfigError."""
     import envs
+    from jaxrl_stack import agents
 
     seed_folder = sweep_seed_folder(run_dir)
     saved = read_run_json(seed_folder[0] if seed_folder else run_dir)
+    known = saved["agent"] in agents.names()  # an unknown agent: load_run_config names it
+    acting = [f"agent.{k}" for k in agents.get(saved["agent"]).eval_options] if known else []
+    for key in overrides:
+        if not key.startswith("env.") and key not in acting:
+            also = "".join(f", --{k} VALUE" for k in acting)
+            raise ConfigError(f"eval changes env options (--env.NAME VALUE{also}); --{key} is fixed by the trained "
+                              f"run in {run_dir}")
     try:
         task = envs.eval_options(saved["env"], saved["env_options"])
     except ValueError:  # an unknown env or option: load_run_config names it
