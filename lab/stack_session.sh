@@ -33,7 +33,8 @@
 #                    vary in its training held at their mean (--agent.constant_obs_std 0.01, the standardisation's
 #                    floor: on triplet 1 the base's and the distractor's heights, their velocities and the sizes)
 #   tdmpc:S          jaxrl-stack train --env stack --agent tdmpc --preset gpu --seed S (the tdmpc_curriculum_n3
-#                    setting to 3.07M env steps, evaluated by planning from the policy prior; about 450 s alone on an H200)
+#                    setting to 3.07M env steps, evaluated by planning from the policy prior; about 450 s alone on an H200,
+#                    470-540 s on an H100)
 #   tdmpc_prior:S    the tdmpc job at 1024 envs (52 with the oracle), 16 updates of 2048 per vectorised step,
 #                    acting with the noisy policy prior in training (--agent.plan_explore false); evaluation plans,
 #                    every 256k env steps
