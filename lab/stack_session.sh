@@ -86,7 +86,9 @@
 # experiments/stack_table.py --evals. The evaluations, one per job and triplet, run at once; 11 of
 # them (50 episodes each) took 84 s together on an H200, 15 (three seeds' folders each) about 250 s on
 # an H100, 5 of a wide sweep about 200 s and 10 single-seed ones more than 190 s on an H200, so leave
-# BUDGET_S 250 s short of the call's limit, or evaluate in a call of its own.
+# BUDGET_S 250 s short of the call's limit, or evaluate in a call of its own. TD-MPC plans in every evaluation
+# step: 15 of its evaluations at once (3 seeds, 50 episodes each) finished only 3 in 380 s on an H100, so
+# evaluate TD-MPC runs a few at a time.
 # BUDGET_S counts from just after a run's imports, and saving its state (3.5 GB for a wide sweep) comes
 # after it: a wide sweep given 540 s in a 585 s call was cut off before it had saved anything, so leave
 # at least 60 s of the call for those and the archive.
