@@ -9,8 +9,10 @@ agent as trained; 0: nothing held), and plays `--episodes` deterministic episode
 starts on `--triplet`. Each line names the features the value holds (those whose running standard
 deviation in training is below it), the mean return and the success rate (on the last step), and where
 the episodes went: the share that stacked at any step (`success_ever`) and that grasped red at any step
-(`grasped_ever`), and how many episodes reached each highest reward stage (`max_stage_counts`, stages
-0-4 of docs/stack.md). For runs trained before the option existed, the option's real measure is a run
+(`grasped_ever`), that had red fall over, its own vertical axis more than 45 degrees from the world's
+while not grasped, at any step (`red_fallen_ever`: triplet 5's pillar on its side; a cube on another face
+counts too; `failed_fallen`: those that also fail), and how many episodes reached each highest reward stage (`max_stage_counts`, stages 0-4 of
+docs/stack.md). For runs trained before the option existed, the option's real measure is a run
 trained with it.
 """
 from __future__ import annotations
@@ -33,6 +35,7 @@ def evaluate(run_dir: Path, run, stds, episodes: int, key_offset: int = 20_000):
     from jaxrl_stack import agents, checkpoint
     from jaxrl_stack.agents import sac
     from jaxrl_stack.config import env_spec
+    from envs.stack import layout
 
     module = agents.get(run.agent)
     template = module.init(jax.random.PRNGKey(0), env_spec(run.env, **run.env_options), run.agent_config)
@@ -50,15 +53,19 @@ def evaluate(run_dir: Path, run, stds, episodes: int, key_offset: int = 20_000):
                 action, _ = module.act(agent, None, state.obs, jnp.zeros(state.obs.shape[:1], bool), key, False)
                 state = jax.vmap(env.step)(state, action)
                 m = state.metrics
-                return state, (state.reward, m["success"], m["grasped"], m["stage"])
+                q = state.obs[:, layout.RED + 3:layout.RED + 7]  # red's quaternion (w, x, y, z)
+                upright = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)  # world z of red's own z axis
+                fallen = (upright < np.cos(np.pi / 4)) & (m["grasped"] < 0.5)
+                return state, (state.reward, m["success"], m["grasped"], m["stage"], fallen)
             return jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), steps))[1]
 
-        reward, success, grasped, stage = map(np.asarray, play(start))
+        reward, success, grasped, stage, fallen = map(np.asarray, play(start))
         held = np.flatnonzero(np.asarray(sac.held(trained.obs_stats, float(std)))).tolist()
         out.append(dict(run_dir=str(run_dir), triplet=run.env_options["triplet"], constant_obs_std=float(std),
                         episodes=episodes, held=held, return_mean=float(reward.sum(0).mean()),
                         success_rate=float(success[-1].mean()), success_ever=float(success.max(0).mean()),
-                        grasped_ever=float(grasped.max(0).mean()),
+                        grasped_ever=float(grasped.max(0).mean()), red_fallen_ever=float(fallen.max(0).mean()),
+                        failed_fallen=float(((success[-1] < 0.5) & fallen.max(0)).mean()),
                         max_stage_counts=np.bincount(stage.max(0).astype(int), minlength=5).tolist()))
     return out
 
