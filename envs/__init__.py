@@ -5,7 +5,7 @@ factory whose keyword arguments (with defaults) are the env's options. Modules
 are imported lazily so that `names()` and argument checking stay cheap.
 
 Some options only shape training, such as a curriculum over initial states
-(stack's `pregrasp`, `held`, `above`) or over triplets (its `triplet_weights`).
+(stack's `pregrasp`, `held`, `above`, `fallen`) or over triplets (its `triplet_weights`).
 `eval_options(name, env_options)` returns the options with those set back to
 their defaults, so an evaluation built from a
 run's saved options measures the true task; `training_only(name)` lists them.

@@ -156,6 +156,7 @@ def test_reset_deterministic_per_key_and_varied_across_keys():
     ({"pregrasp": 1.5}, "1.5"), ({"pregrasp": -0.1}, "-0.1"), ({"pregrasp": True}, "True"),
     ({"held": "half"}, "half"), ({"pregrasp": 0.7, "held": 0.4}, "0.4"),
     ({"above": 2}, "2"), ({"held": 0.5, "above": 0.6}, "above=0.6"),
+    ({"fallen": 1.5}, "1.5"), ({"held": 0.5, "fallen": 0.6}, "fallen=0.6"),
 ])
 def test_bad_options_raise(options, bad):
     with pytest.raises(ValueError, match=bad) as err:
@@ -290,6 +291,29 @@ def test_above_start_holds_red_over_blue_and_opening_stacks_it():
     assert np.all(m["success"][end] == 1) and np.all(m["stage"][end] == 4), (m["success"][end], m["stage"][end])
 
 
+def test_fallen_start_lays_red_on_its_side():
+    # A quarter turn about red's grasp axis: that axis stays horizontal, red's own vertical axis lies flat,
+    # its bottom on the table, clear of the other objects; the other envs start upright as before.
+    env = envs.make("stack", triplet=0, fallen=0.5)
+    start = jax.device_get(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), MIX_ENVS)))
+    obs, triplet = start.obs, start.info["triplet"]
+    q = obs[:, L.RED + 3:L.RED + 7]
+    upright = 1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2)  # world z of red's own z axis
+    grasp_z = 2 * (q[:, 1] * q[:, 3] - q[:, 0] * q[:, 2])  # world z of red's grasp (x) axis
+    fallen = np.abs(upright) < 1e-5
+    assert 7 <= fallen.sum() <= 25 and np.all(np.isclose(upright[~fallen], 1.0, atol=1e-5)), upright
+    assert len(set(triplet[fallen].tolist())) >= 3
+    assert np.all(np.abs(grasp_z) < 1e-5)
+    assert len({bool(x) for x in q[fallen, 1] > 0}) == 2  # turned both ways
+    half = _half_extents(triplet)
+    bottom = obs[:, L.RED + 2] - np.where(fallen, half[:, 1], half[:, 2])
+    np.testing.assert_allclose(bottom, 2e-4, atol=1e-6)
+    radius = np.hypot(half[:, 0], half[:, 2])  # red's footprint on its side spans x and z, at most this far
+    for other in (L.GREEN, L.BLUE):
+        gap = np.linalg.norm(obs[:, L.RED:L.RED + 2] - obs[:, other:other + 2], axis=1)
+        assert np.all(gap[fallen] > radius[fallen] + 0.02), gap[fallen]
+
+
 def test_curriculum_off_by_default():
     _, reset = _default_env_and_reset()
     starts = [reset(k) for k in jax.random.split(jax.random.PRNGKey(1), 32)]
@@ -304,7 +328,7 @@ def test_eval_options_resets_the_curriculum():
     assert envs.eval_options("stack", train) == {"triplet": 0, "pregrasp": 0.0, "held": 0.0, "above": 0.0,
                                                  "sparse": True}
     assert envs.eval_options("stack_pixels", {"size": 32, "pregrasp": 1.0}) == {"size": 32, "pregrasp": 0.0}
-    assert set(envs.training_only("stack")) == {"pregrasp", "held", "above", "triplet_weights"}
+    assert set(envs.training_only("stack")) == {"pregrasp", "held", "above", "fallen", "triplet_weights"}
     weighted = dict(train, triplet_weights=(1.0, 1.0, 1.0, 2.0, 2.0))  # evaluation draws the triplets uniformly
     assert envs.eval_options("stack", weighted)["triplet_weights"] == (1.0,) * 5
     assert envs.eval_options("cheetah_run", {"episode_steps": 10}) == {"episode_steps": 10}

@@ -61,9 +61,12 @@ the TCP at red's grasp point, the finger axis on red's grasp axis and each pad
 probability that it starts with red 1-5 cm above the table, pinched between
 the pads with the fingers commanded closed; `above` is the probability that it
 starts with that grasp over blue's centre, red's bottom 0.5-2.5 cm above blue's
-top, so that opening the fingers stacks red. The starts are drawn per episode
-in reset with jax.random, at rest (held: within 0.1 mm of its equilibrium),
-and work under any triplet. Their sum is at most 1. `triplet_weights`
+top, so that opening the fingers stacks red; `fallen` is the probability that
+it starts with red on its side, a quarter turn about its grasp axis, which
+stays horizontal (what an agent that knocks red over must recover from). The
+starts are drawn per episode in reset with jax.random, at rest (held: within
+0.1 mm of its equilibrium; fallen: exact for box-shaped reds, the prisms
+settle onto a face), and work under any triplet. Their sum is at most 1. `triplet_weights`
 (training-only, with triplet 0) draws the triplets in proportion to five
 weights instead of uniformly, so that harder triplets can be seen more often.
 
@@ -109,7 +112,7 @@ from envs import core
 TRIPLET_CHOICES = (0, 1, 2, 3, 4, 5)
 # Options that only shape training (curricula over initial states and over triplets); evaluation runs
 # them at their defaults, which are the true task. See envs.eval_options.
-TRAINING_ONLY = ("pregrasp", "held", "above", "triplet_weights")
+TRAINING_ONLY = ("pregrasp", "held", "above", "fallen", "triplet_weights")
 UNIFORM = (1.0, 1.0, 1.0, 1.0, 1.0)
 
 OPTION_DOCS = {
@@ -122,8 +125,9 @@ OPTION_DOCS = {
     "held": "Training only: probability that an episode starts with red lifted in the closed gripper "
             "(curriculum; evaluation uses 0).",
     "above": "Training only: probability that an episode starts with red in the closed gripper over blue, "
-             "0.5-2.5 cm above it, so that opening the fingers stacks it (curriculum; evaluation uses 0); "
-             "pregrasp + held + above <= 1.",
+             "0.5-2.5 cm above it, so that opening the fingers stacks it (curriculum; evaluation uses 0).",
+    "fallen": "Training only: probability that an episode starts with red on its side, its grasp axis horizontal "
+              "(curriculum; evaluation uses 0); pregrasp + held + above + fallen <= 1.",
     "triplet_weights": "Training only, with triplet 0: the five triplets' relative draw frequencies, for example "
                        "1,1,1,2,2 to draw triplets 4 and 5 twice as often (evaluation draws uniformly).",
 }
@@ -136,7 +140,7 @@ def _probability(name: str, value) -> float:
 
 
 def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-         above: float = 0.0, triplet_weights: tuple = UNIFORM):
+         above: float = 0.0, fallen: float = 0.0, triplet_weights: tuple = UNIFORM):
     """The wrapped stacking env (20 Hz control, no action repeat)."""
     if triplet not in TRIPLET_CHOICES or isinstance(triplet, bool):
         raise ValueError(f"env.triplet={triplet!r} is not valid; valid choices: {', '.join(map(str, TRIPLET_CHOICES))} "
@@ -146,9 +150,10 @@ def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregr
     if not isinstance(sparse, bool):
         raise ValueError(f"env.sparse={sparse!r} is not valid; valid choices: True, False")
     pregrasp, held, above = _probability("pregrasp", pregrasp), _probability("held", held), _probability("above", above)
-    if pregrasp + held + above > 1.0:
-        raise ValueError(f"env.pregrasp={pregrasp!r} plus env.held={held!r} plus env.above={above!r} is more than 1; "
-                         "valid choices: probabilities whose sum is at most 1")
+    fallen = _probability("fallen", fallen)
+    if pregrasp + held + above + fallen > 1.0:
+        raise ValueError(f"env.pregrasp={pregrasp!r} plus env.held={held!r} plus env.above={above!r} plus "
+                         f"env.fallen={fallen!r} is more than 1; valid choices: probabilities whose sum is at most 1")
     weights = tuple(triplet_weights) if isinstance(triplet_weights, (tuple, list)) else None
     if (weights is None or len(weights) != len(UNIFORM) or any(isinstance(w, bool) or not isinstance(w, (int, float))
                                                                 or not 0.0 <= w < float("inf") for w in weights)
@@ -160,6 +165,6 @@ def make(triplet: int = 1, episode_steps: int = 400, sparse: bool = False, pregr
                          "choices: env.triplet=0 (a drawn triplet) or equal weights")
     from envs.stack.task import StackEnv
 
-    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held, above=above,
+    env = StackEnv(triplet=triplet, sparse=sparse, pregrasp=pregrasp, held=held, above=above, fallen=fallen,
                    triplet_weights=weights if triplet == 0 else None)
     return core.wrap(env, episode_length=episode_steps, action_repeat=1)

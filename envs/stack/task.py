@@ -73,21 +73,22 @@ class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-                 above: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
+                 above: float = 0.0, fallen: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
                  cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler",
                  triplet_weights=None):
         """Physics arguments are for experiments; `envs.stack.make` uses the defaults.
 
         triplet 0 draws one of the five triplets per episode (envs.stack.mixture),
         uniformly or, given `triplet_weights` (five non-negative numbers), in
-        proportion to them; `pregrasp`, `held` and `above` are the probabilities
-        of the curriculum's starts (see `reset`).
+        proportion to them; `pregrasp`, `held`, `above` and `fallen` are the
+        probabilities of the curriculum's starts (see `reset`).
         """
         self.triplet = triplet
         self.sparse = sparse
         self.pregrasp = float(pregrasp)
         self.held = float(held)
         self.above = float(above)
+        self.fallen = float(fallen)
         physics = (timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
         # The triplets an episode can draw (info["triplet"] is one of them; its position here indexes the tables).
         self.triplet_ids = tuple(TRIPLETS) if triplet == 0 else (triplet,)
@@ -160,13 +161,21 @@ class StackEnv:
             lifting end in, near its equilibrium;
           * above (probability `self.above`): the same grasp with red over
             blue's centre, its bottom 0.5-2.5 cm above blue's top: what carrying
-            red to blue ends in, so that opening the fingers stacks it.
+            red to blue ends in, so that opening the fingers stacks it;
+          * fallen (probability `self.fallen`): red on its side, turned a
+            quarter turn either way about its grasp axis, which stays
+            horizontal so that a grasp from above still closes on its grasp
+            faces; the gripper as normally. What an agent that knocks red over
+            must recover from (triplet 5's pillar). Red rests on the face its
+            bounding box puts down: exact for the box-shaped reds (triplets 1
+            and 5); the prisms settle onto a face in their first steps.
         Keys of the triplet and the starts are folded off `key`, so for one
         triplet with every probability 0 a key gives the same state as before
         the curriculum existed.
         """
         k_slot, k_jit, k_yaw, k_grip, k_gyaw = jax.random.split(key, 5)
         k_triplet, k_start, k_lift = jax.random.split(jax.random.fold_in(key, 1), 3)
+        k_side = jax.random.fold_in(key, 2)
         if self.mixture is None:
             index = 0
         else:
@@ -177,6 +186,10 @@ class StackEnv:
         # its footprint allows, so objects never start overlapping.
         quadrants = jnp.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], jnp.float32) * 0.0625
         slots = quadrants[jax.random.permutation(k_slot, 4)[:3]]
+        u = jax.random.uniform(k_start)  # which start: held, pregrasp, fallen, normal, above along [0, 1)
+        fallen = (u >= self.held + self.pregrasp) & (u < self.held + self.pregrasp + self.fallen)
+        if self.fallen > 0:  # on its side, red's footprint spans its grasp axis and its height
+            radius = jnp.asarray(radius).at[0].set(jnp.where(fallen, jnp.hypot(half[0, 0], half[0, 2]), radius[0]))
         jitter = jnp.clip(0.0625 - radius - 0.003, 0.0, 0.02)[:, None]
         xy = slots + jax.random.uniform(k_jit, (3, 2), minval=-1.0, maxval=1.0) * jitter
         # Upright on the base face at a random yaw: at rest from the start, so
@@ -193,7 +206,6 @@ class StackEnv:
         finger_ctrl = fingers
         tcp_ctrl = tcp
         if self.pregrasp > 0 or self.held > 0 or self.above > 0:
-            u = jax.random.uniform(k_start)
             lifted = jax.random.uniform(k_lift, minval=0.01, maxval=0.05)
             above = u >= 1.0 - self.above  # the top of [0, 1), apart from held and pregrasp at its bottom
             over_blue = (z[2] + half[2, 2]) + half[0, 2] + 0.5 * lifted  # red's bottom 0.5-2.5 cm over blue's top
@@ -214,6 +226,12 @@ class StackEnv:
             sag = self._held_sag_all[0] if self.mixture is None else jnp.asarray(self._held_sag_all)[index]
             tcp_ctrl = tcp.at[2].add(jnp.where(held, sag, 0.0))  # the target above the sagged TCP
         quat = jnp.stack([jnp.cos(yaw / 2), 0 * yaw, 0 * yaw, jnp.sin(yaw / 2)], -1)
+        if self.fallen > 0:  # the yaw, then a quarter turn about red's own x (grasp) axis
+            side = jnp.where(jax.random.bernoulli(k_side), 1.0, -1.0) * math.sqrt(0.5)
+            c, s_ = jnp.cos(yaw[0] / 2), jnp.sin(yaw[0] / 2)
+            lying = jnp.stack([c * math.sqrt(0.5), c * side, s_ * side, s_ * math.sqrt(0.5)])
+            quat = quat.at[0].set(jnp.where(fallen, lying, quat[0]))
+            z = z.at[0].set(jnp.where(fallen, half[0, 1] + 2e-4, z[0]))
         obj_qpos = jnp.concatenate([xy, z[:, None], quat], -1).reshape(-1)  # [21]
         qpos = jnp.concatenate([tcp, gyaw, fingers, obj_qpos])
 
