@@ -11,9 +11,10 @@ deviation in training is below it), the mean return and the success rate (on the
 the episodes went: the share that stacked at any step (`success_ever`) and that grasped red at any step
 (`grasped_ever`), that had red fall over, its own vertical axis more than 45 degrees from the world's
 while not grasped, at any step (`red_fallen_ever`: triplet 5's pillar on its side; a cube on another face
-counts too; `failed_fallen`: those that also fail), and how many episodes reached each highest reward stage (`max_stage_counts`, stages 0-4 of
-docs/stack.md). For runs trained before the option existed, the option's real measure is a run
-trained with it.
+counts too; `failed_fallen`: those that also fail), and how many episodes reached each highest reward
+stage (`max_stage_counts`, stages 0-4 of docs/stack.md). `--fallen P` starts that share of episodes with
+red on its side instead (`env.fallen`): whether the agent recovers a knocked-over red. For runs trained
+before the option existed, the option's real measure is a run trained with it.
 """
 from __future__ import annotations
 
@@ -61,7 +62,8 @@ def evaluate(run_dir: Path, run, stds, episodes: int, key_offset: int = 20_000):
 
         reward, success, grasped, stage, fallen = map(np.asarray, play(start))
         held = np.flatnonzero(np.asarray(sac.held(trained.obs_stats, float(std)))).tolist()
-        out.append(dict(run_dir=str(run_dir), triplet=run.env_options["triplet"], constant_obs_std=float(std),
+        out.append(dict(run_dir=str(run_dir), triplet=run.env_options["triplet"], fallen=run.env_options["fallen"],
+                        constant_obs_std=float(std),
                         episodes=episodes, held=held, return_mean=float(reward.sum(0).mean()),
                         success_rate=float(success[-1].mean()), success_ever=float(success.max(0).mean()),
                         grasped_ever=float(grasped.max(0).mean()), red_fallen_ever=float(fallen.max(0).mean()),
@@ -76,11 +78,16 @@ def main(argv=None):
     p.add_argument("--triplet", type=int, required=True, help="the triplet to play, 1-5")
     p.add_argument("--stds", type=float, nargs="+", default=[0.0, 0.01], help="values of agent.constant_obs_std")
     p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--fallen", type=float, default=0.0,
+                   help="probability that an episode starts with red on its side (env.fallen), to see whether the "
+                        "agent recovers a knocked-over red; 0: the task's own starts")
     args = p.parse_args(argv)
     if args.triplet not in (1, 2, 3, 4, 5):
         raise SystemExit(f"error: --triplet {args.triplet} is not valid; valid choices: 1, 2, 3, 4, 5")
     if args.episodes < 1:
         raise SystemExit(f"error: --episodes {args.episodes} must be >= 1")
+    if not 0.0 <= args.fallen <= 1.0:
+        raise SystemExit(f"error: --fallen {args.fallen} is not valid; valid choices: a probability in [0, 1]")
     if any(s < 0 for s in args.stds):
         raise SystemExit(f"error: --stds {args.stds} is not valid; valid choices: numbers >= 0")
     from jaxrl_stack import cli
@@ -96,7 +103,7 @@ def main(argv=None):
             raise SystemExit(f"error: {d} has no checkpoint; give a run folder, or a sweep's seed_N")
         if run.agent != "sac" or not run.agent_config.obs_norm:
             raise SystemExit(f"error: {d} is not a SAC run with agent.obs_norm true; valid choices: such runs")
-        runs.append((d, run))
+        runs.append((d, dataclasses.replace(run, env_options={**run.env_options, "fallen": args.fallen})))
     for d, run in runs:
         for line in evaluate(d, run, args.stds, args.episodes):
             print(json.dumps(line), flush=True)
