@@ -294,5 +294,5 @@ def test_eval_of_another_triplet_runs_the_task_without_the_training_only_options
     run, seeds = cli.eval_config(tmp_path, {"env.triplet": "3"}, episodes=7)
     assert seeds == 3 and run.seed == 0 and run.train.eval_episodes == 7
     assert run.env_options == dict(saved["env_options"], triplet=3, pregrasp=0.0, held=0.0, above=0.0,
-                                   triplet_weights=(1.0,) * 5)
+                                   fallen=0.0, triplet_weights=(1.0,) * 5)  # fallen: newer than the config
     assert run.agent_config.hidden == (512, 512, 512)  # the agent as trained
