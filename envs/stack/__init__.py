@@ -66,9 +66,10 @@ it starts with red on its side, a quarter turn about its grasp axis, which
 stays horizontal (what an agent that knocks red over must recover from). The
 starts are drawn per episode in reset with jax.random, at rest (held: within
 0.1 mm of its equilibrium; fallen: exact for box-shaped reds, the prisms
-settle onto a face), and work under any triplet. Their sum is at most 1. `triplet_weights`
-(training-only, with triplet 0) draws the triplets in proportion to five
-weights instead of uniformly, so that harder triplets can be seen more often.
+settle onto a face), and work under any triplet. Their sum is at most 1.
+`triplet_weights` (training-only, with triplet 0) draws the triplets in
+proportion to five weights instead of uniformly, so that harder triplets can
+be seen more often.
 
 Physics: timestep 10 ms, 5 substeps per 50 ms control step (20 Hz),
 semi-implicit Euler with `eulerdamp` disabled, Newton solver with 4

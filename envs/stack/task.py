@@ -73,7 +73,8 @@ class StackEnv:
     """One un-batched stacking env (no time limit or auto-reset; see envs.core.wrap)."""
 
     def __init__(self, triplet: int = 1, sparse: bool = False, pregrasp: float = 0.0, held: float = 0.0,
-                 above: float = 0.0, fallen: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4, ls_iterations: int = 6,
+                 above: float = 0.0, fallen: float = 0.0, timestep: float = 0.01, solver_iterations: int = 4,
+                 ls_iterations: int = 6,
                  cone: str = "pyramidal", impratio: float = 1.0, pad_solimp: str = "0.99 0.995 0.001 0.5 2", integrator: str = "Euler",
                  triplet_weights=None):
         """Physics arguments are for experiments; `envs.stack.make` uses the defaults.
@@ -187,8 +188,8 @@ class StackEnv:
         quadrants = jnp.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], jnp.float32) * 0.0625
         slots = quadrants[jax.random.permutation(k_slot, 4)[:3]]
         u = jax.random.uniform(k_start)  # which start: held, pregrasp, fallen, normal, above along [0, 1)
-        fallen = (u >= self.held + self.pregrasp) & (u < self.held + self.pregrasp + self.fallen)
         if self.fallen > 0:  # on its side, red's footprint spans its grasp axis and its height
+            fallen = (u >= self.held + self.pregrasp) & (u < self.held + self.pregrasp + self.fallen)
             radius = jnp.asarray(radius).at[0].set(jnp.where(fallen, jnp.hypot(half[0, 0], half[0, 2]), radius[0]))
         jitter = jnp.clip(0.0625 - radius - 0.003, 0.0, 0.02)[:, None]
         xy = slots + jax.random.uniform(k_jit, (3, 2), minval=-1.0, maxval=1.0) * jitter
