@@ -18,6 +18,8 @@
 #   sac_all_wide_no_ln:S the sac_all_wide job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_all_wide_no_ln_fallen:S the sac_all_wide_no_ln job with a tenth of training episodes starting with red on
 #                    its side (--env.fallen 0.1), as that job's failures on triplets 4 and 5 mostly follow a fall
+#   sac_triplet5:S   the sac_curriculum3 job on triplet 5 alone (--env.triplet 5): a specialist, so that the
+#                    every-triplet agents' shortfall there can be split into the mixture's cost and the task's
 #   sac_all_utd16:S  the sac_all job with 16 updates per vectorised step (--train.updates_per_step 16)
 #   sac_all_wide_w45:S the sac_all_wide job drawing triplets 4 and 5 more often and 2 less often
 #                    (--env.triplet_weights 1,0.5,1,1.5,2)
@@ -139,6 +141,7 @@ for job in "${jobs[@]}"; do
                               --agent.critic_hidden 1024,1024,512 --agent.critic_layer_norm false) ;;
     sac_all_wide_no_ln_fallen) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                                      --agent.critic_hidden 1024,1024,512 --agent.critic_layer_norm false --env.fallen 0.1) ;;
+    sac_triplet5) args=("${sac0[@]}" --env.triplet 5) ;;
     sac_all_utd16) args=("${sac0[@]}" --env.triplet 0 --train.updates_per_step 16) ;;
     sac_demos) args=("${sac0[@]}" "${demos[@]}") ;;
     sac_demos_triplet0) args=("${sac0[@]}" "${demos[@]}" --env.triplet 0) ;;
