@@ -9,8 +9,8 @@ docs/oracle_table.md (`--out` to change). Each episode is one full episode of
 the wrapped env (`--episode-steps`, default 400) from a fresh random reset;
 success is metrics["success"] on its last step, return the sum of rewards.
 Triplet 0 is the mixture (a triplet drawn per episode); --start begins every
-episode at one of the training curriculum's starts (`env.held`, `env.pregrasp`
-or `env.above` at 1), to check that the oracle stacks from there too.
+episode at one of the training-only starts (`env.held`, `env.pregrasp`,
+`env.above` or `env.fallen` at 1), to check that the oracle stacks from there too.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from envs.stack.oracle import policy
 from envs.stack.shapes import TRIPLETS
 
 
-STARTS = ("held", "pregrasp", "above")  # the stack env's curriculum starts
+STARTS = ("held", "pregrasp", "above", "fallen")  # the stack env's training-only starts
 
 
 def evaluate(triplet: int, episodes: int, episode_steps: int, seed: int, sparse: bool, start: str | None = None) -> dict:
@@ -65,7 +65,7 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sparse", action="store_true", help="report the sparse reward's return instead")
     p.add_argument("--start", choices=STARTS, default=None,
-                   help="start every episode at this curriculum start (default: the task's own starts)")
+                   help="start every episode at this training-only start (default: the task's own starts)")
     p.add_argument("--out", default=str(pathlib.Path(__file__).resolve().parents[1] / "docs" / "oracle_table.md"))
     args = p.parse_args()
 
