@@ -11,7 +11,8 @@ deviation in training is below it), the mean return and the success rate (on the
 the episodes went: the share that stacked at any step (`success_ever`) and that grasped red at any step
 (`grasped_ever`), that had red fall over, its own vertical axis more than 45 degrees from the world's
 while not grasped, at any step (`red_fallen_ever`: triplet 5's pillar on its side; a cube on another face
-counts too; `failed_fallen`: those that also fail), and how many episodes reached each highest reward
+counts too; `failed_fallen`: those that also fail; `fallen_after_stage_counts`: of those, how many had
+reached each highest stage before the first fall), and how many episodes reached each highest reward
 stage (`max_stage_counts`, stages 0-4 of docs/stack.md). `--fallen P` starts that share of episodes with
 red on its side instead (`env.fallen`): whether the agent recovers a knocked-over red. For runs trained
 before the option existed, the option's real measure is a run trained with it.
@@ -68,8 +69,23 @@ def evaluate(run_dir: Path, run, stds, episodes: int, key_offset: int = 20_000):
                         success_rate=float(success[-1].mean()), success_ever=float(success.max(0).mean()),
                         grasped_ever=float(grasped.max(0).mean()), red_fallen_ever=float(fallen.max(0).mean()),
                         failed_fallen=float(((success[-1] < 0.5) & fallen.max(0)).mean()),
+                        fallen_after_stage_counts=stage_before_fall(stage, fallen),
                         max_stage_counts=np.bincount(stage.max(0).astype(int), minlength=5).tolist()))
     return out
+
+
+def stage_before_fall(stage, fallen) -> list:
+    """Of the episodes in which red fell (`fallen` [steps, episodes] true at some step), how many had
+    reached each highest stage 0-4 before its first fall: 0, knocked over before it was lifted; 4, fell
+    off a stack."""
+    import numpy as np
+
+    stage, fallen = np.asarray(stage), np.asarray(fallen, bool)
+    fell = fallen.any(0)
+    first = fallen.argmax(0)  # the first step red is down (0 where it never is; those are dropped below)
+    steps = np.arange(stage.shape[0])[:, None]
+    reached = np.where(steps < first, stage, 0).max(0)  # 0 where it fell on the first step
+    return np.bincount(reached[fell].astype(int), minlength=5).tolist()
 
 
 def main(argv=None):
