@@ -47,8 +47,11 @@ def _parse(text, default, where: str):
         if kind is float:
             return float(text)
         if kind is tuple:
-            inner = type(default[0]) if default else int
-            return tuple(inner(x) for x in text.replace("(", "").replace(")", "").split(",") if x.strip())
+            items = [x.strip() for x in text.replace("(", "").replace(")", "").split(",") if x.strip()]
+            if default:
+                return tuple(type(default[0])(x) for x in items)
+            # an empty default says nothing of its items: numbers if they all are (indices), else the words
+            return tuple(int(x) for x in items) if all(x.lstrip("-").isdigit() for x in items) else tuple(items)
         return text
     except ValueError:
         choices = " (true or false)" if kind is bool else ""

@@ -280,9 +280,10 @@ def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_pat
     assert "env.triplet" in capsys.readouterr().err
 
 
-def _sac_teacher(folder, obs=None, seed=3):
+def _sac_teacher(folder, obs=None, seed=3, env_options=None):
     """A sac run folder on the stack env (config.json and checkpoint/) holding a freshly built agent, its
-    running statistics moved by `obs` when given, as `load_teacher` reads one."""
+    running statistics moved by `obs` when given, as `load_teacher` reads one; `env_options` are written into
+    its config.json as they are, never resolved here."""
     import json
 
     from jaxrl_stack import checkpoint
@@ -294,7 +295,9 @@ def _sac_teacher(folder, obs=None, seed=3):
     if obs is not None:
         state = state.replace(obs_stats=sac.update_stats(state.obs_stats, obs, jnp.ones(len(obs))))
     folder.mkdir()
-    (folder / "config.json").write_text(json.dumps(run.to_json()))
+    saved = run.to_json()
+    saved["env_options"].update(env_options or {})
+    (folder / "config.json").write_text(json.dumps(saved))
     checkpoint.save(folder / "checkpoint", state)
     return state
 
@@ -351,6 +354,48 @@ def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):
     assert resolve("stack", "dagger", 0, {"agent.teacher": str(sweep / "seed_1")}, profile=None).agent == "dagger"
     (sweep / "seed_2").mkdir()
     assert "is not a seed of the run" in refused(sweep / "seed_2")  # the sweep's seeds are 0 and 1
+
+
+def test_triplet_teachers_label_each_state_with_the_labeller_of_its_triplet(tmp_path, stack_states):
+    # Five labellers for triplets 1-5 (two sac runs and the oracle, one run standing for two triplets):
+    # each state of a mixture of triplets takes the action of its own triplet's labeller, told by the sizes.
+    from envs.stack.shapes import TRIPLETS
+    from jaxrl_stack.agents import sac
+
+    triplet = np.arange(len(stack_states)) % 5 + 1  # the states given each triplet's objects' half extents
+    sizes = np.array([[h for shape in TRIPLETS[k].shapes for h in shape.half_extents] for k in triplet], np.float32)
+    states = jnp.asarray(stack_states).at[:, layout.HALF_EXTENTS].set(sizes)
+    env = envs.make("stack")
+    a, b = _sac_teacher(tmp_path / "a", states * 1.3, seed=1), _sac_teacher(tmp_path / "b", seed=2)
+    entries = (str(tmp_path / "a"), str(tmp_path / "b"), "oracle", str(tmp_path / "a"), str(tmp_path / "b"))
+    cfg = dagger.Config(hidden=(16,), batch_size=8, triplet_teachers=entries)
+    state = dagger.init(jax.random.PRNGKey(0), envs.spec(env), cfg)
+    got = np.asarray(jax.jit(dagger.labels)(state, states))
+    want = {1: a, 2: b, 4: a, 5: b}
+    for k in range(1, 6):
+        rows = triplet == k
+        expected = (jax.vmap(oracle_policy)(states[rows]) if k == 3 else
+                    sac.act(want[k], (), states[rows], None, None, False)[0])
+        np.testing.assert_allclose(got[rows], expected, atol=1e-5)
+    assert not np.allclose(got[triplet == 1], sac.act(b, (), states[triplet == 1], None, None, False)[0], atol=0.05)
+
+
+def test_bad_triplet_teachers_are_one_line_errors(tmp_path):
+    # A run on every triplet whose env options no other resolve has seen: its env is built while init is traced.
+    _sac_teacher(tmp_path / "sac", env_options={"triplet": 0, "episode_steps": 399})
+    run = str(tmp_path / "sac")
+    for value, words in (("oracle,oracle", "5 labellers for triplets 1-5"),
+                         (f"oracle,{run},oracle,oracle,{tmp_path / 'missing'}", "entry 5"),
+                         ):
+        with pytest.raises(ConfigError) as e:
+            resolve("stack", "dagger", 0, {"agent.triplet_teachers": value}, profile=None)
+        assert "\n" not in str(e.value) and words in str(e.value) and "agent.triplet_teachers" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        resolve("stack", "dagger", 0, {"agent.triplet_teachers": ",".join([run] * 5), "agent.teacher": run},
+                profile=None)
+    assert "both name labellers" in str(e.value)
+    assert resolve("stack", "dagger", 0, {"agent.triplet_teachers": ",".join([run] * 4 + ["oracle"])},
+                   profile=None).agent_config.triplet_teachers[4] == "oracle"
 
 
 def test_q_weight_climbs_the_sac_teachers_critic(tmp_path, stack_states):

@@ -48,6 +48,11 @@ critic is frozen at the teacher's. Where the images leave the state uncertain, t
 policy to the mean of the teacher's actions over the states they fit; the critic instead says which of
 the action's errors cost return there, such as the gripper's timing against a centimetre of reach.
 
+With `triplet_teachers` (five labellers, one per triplet 1-5) a state is labelled by the labeller of the
+triplet whose objects it holds, read off the half extents in the state (features 51-59), so agents trained
+on one triplet each can label one policy that trains on every triplet (`env.triplet 0`): the route of
+RGB-Stacking (Lee et al. 2021) from its per-triplet teachers to one agent.
+
 Exploration (`noise`) adds Gaussian noise to the policy's action while training, which widens the
 states the oracle labels. Evaluation acts with the policy alone.
 
@@ -70,6 +75,7 @@ from flax import struct
 
 from envs.stack import layout
 from envs.stack.oracle import policy as oracle_policy
+from envs.stack.shapes import TRIPLETS
 from jaxrl_stack.agents import Agent, sac
 from jaxrl_stack.agents.sac_asym import random_shift
 from jaxrl_stack.agents.slac import CONV_DTYPES, model_images
@@ -130,6 +136,11 @@ class Config:
     stack env (config.json and checkpoint/; a sweep's seed_N folder works), whose deterministic action is
     the label. The loop's train.demo_envs act with the oracle either way."""
 
+    triplet_teachers: tuple = ()
+    """Who labels the states of each triplet, five entries for triplets 1-5 in order, each as `teacher`
+    ("oracle" or a sac run folder; one folder may stand for several triplets); a state goes to the entry of
+    the triplet whose half extents it holds. (): `teacher` labels every state."""
+
     def __post_init__(self):
         if not isinstance(self.teacher, str) or not self.teacher:
             raise ValueError(f"agent.teacher={self.teacher!r} is not valid; valid choices: oracle, or the "
@@ -160,6 +171,18 @@ class Config:
         if isinstance(self.q_weight, bool) or not isinstance(self.q_weight, (int, float)) \
                 or not self.q_weight >= 0:
             raise ValueError(f"agent.q_weight={self.q_weight!r} is not valid; valid choices: a number >= 0")
+        labellers = self.triplet_teachers
+        if not isinstance(labellers, tuple) or (labellers and (
+                len(labellers) != len(TRIPLETS) or not all(isinstance(x, str) and x for x in labellers))):
+            raise ValueError(f"agent.triplet_teachers={labellers!r} is not valid; valid choices: (), or "
+                             f"{len(TRIPLETS)} labellers for triplets 1-{len(TRIPLETS)}, each oracle or the folder "
+                             "of a sac run on the stack env, for example oracle,runs/a,runs/a,runs/b,runs/c")
+        if labellers and self.teacher != "oracle":
+            raise ValueError(f"agent.teacher={self.teacher!r} and agent.triplet_teachers both name labellers; "
+                             "valid choices: one of them (agent.teacher oracle, the default, with triplet_teachers)")
+        if labellers and self.q_weight > 0:
+            raise ValueError(f"agent.q_weight={self.q_weight!r} climbs one teacher's critic; valid choices: 0 with "
+                             "agent.triplet_teachers")
         if self.q_weight > 0 and self.teacher == "oracle":
             raise ValueError(f"agent.q_weight={self.q_weight!r} needs a critic, which the oracle has not; valid "
                              "choices: 0, or agent.teacher the folder of a sac run on the stack env")
@@ -175,7 +198,7 @@ class AgentState:
     obs_stats: Any  # sac's running statistics of the state with obs_norm (or state_loss on pixels), else None
     average: Any  # the moving average of `policy` that acts, with ema_decay > 0, else None
     teacher: Any  # the sac teacher's state with a teacher folder (actor and observation statistics; the critic
-    # too with q_weight > 0), else None
+    # too with q_weight > 0), else None; with triplet_teachers a tuple of five such states (None: the oracle)
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
@@ -229,13 +252,14 @@ def teacher_spec(spec):
 
 
 @functools.lru_cache(maxsize=8)
-def _load_teacher(folder: str, spec, critic: bool):
+def _load_teacher(folder: str, spec, critic: bool, option: str):
     from jaxrl_stack import checkpoint
     from jaxrl_stack.config import ConfigError, load_run_config
 
-    invalid = f"agent.teacher={folder!r} is not valid"
+    invalid = f"{option}={folder!r} is not valid"
     try:
-        run = load_run_config(folder)
+        with jax.ensure_compile_time_eval():  # its env is built concretely, also when init is traced
+            run = load_run_config(folder)
     except ConfigError as e:
         reason = str(e).split("; ")[0]  # what is wrong with the folder, without load_run_config's advice
         raise ValueError(f"{invalid}: {reason}; valid choices: oracle, or the folder of a sac run on the stack env") from None
@@ -254,10 +278,19 @@ def _load_teacher(folder: str, spec, critic: bool):
                                                      actor_opt=None, critic_opt=None, alpha_opt=None))
 
 
-def load_teacher(folder: str, spec, critic: bool = False):
+def load_teacher(folder: str, spec, critic: bool = False, option: str = "agent.teacher"):
     """The sac agent state saved in `folder`, for a stack env of `spec`, with its critic when `critic`: a
-    one-line ValueError for a folder that holds no such agent."""
-    return _load_teacher(str(folder), teacher_spec(spec), bool(critic))
+    one-line ValueError, naming `option`, for a folder that holds no such agent."""
+    return _load_teacher(str(folder), teacher_spec(spec), bool(critic), option)
+
+
+def triplet_index(states):
+    """The position (0-4, for triplets 1-5) of the triplet whose red, green and blue half extents are nearest
+    to those in stack states [B, D] (features 51-59, exact constants of each triplet)."""
+    table = np.array([[h for shape in TRIPLETS[k].shapes for h in shape.half_extents] for k in sorted(TRIPLETS)],
+                     np.float32)  # [5, 9]
+    sizes = states[:, layout.HALF_EXTENTS]
+    return jnp.argmin(jnp.sum((sizes[:, None, :] - table[None]) ** 2, -1), -1)
 
 
 def teacher_value(teacher, states, actions):
@@ -267,11 +300,19 @@ def teacher_value(teacher, states, actions):
     return jnp.minimum(q1, q2)
 
 
-def labels(state: AgentState, states):
-    """The teacher's actions at a batch of stack states [B, D]."""
-    if state.teacher is None:
+def _label(teacher, states):
+    if teacher is None:
         return jax.vmap(oracle_policy)(states)
-    return sac.act(state.teacher, (), states, None, None, False)[0]
+    return sac.act(teacher, (), states, None, None, False)[0]
+
+
+def labels(state: AgentState, states):
+    """The teacher's actions at a batch of stack states [B, D]; with triplet_teachers, each state's from the
+    labeller of its triplet (every labeller acts on the whole batch, then each row takes its own)."""
+    if not state.config.triplet_teachers:
+        return _label(state.teacher, states)
+    every = jnp.stack([_label(teacher, states) for teacher in state.teacher])  # [5, B, 5]
+    return jnp.take_along_axis(every, triplet_index(states)[None, :, None], 0)[0]
 
 
 def init(key, spec, config: Config) -> AgentState:
@@ -294,7 +335,12 @@ def init(key, spec, config: Config) -> AgentState:
     else:
         example = jnp.zeros((1, size))
         stats = sac.init_stats(config, size)
-    teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec, config.q_weight > 0)
+    if config.triplet_teachers:
+        teacher = tuple(None if folder == "oracle" else
+                        load_teacher(folder, spec, option=f"agent.triplet_teachers entry {k}")
+                        for k, folder in zip(sorted(TRIPLETS), config.triplet_teachers))
+    else:
+        teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec, config.q_weight > 0)
     params = net.init(key, example, True) if config.state_loss > 0 else net.init(key, example)
     return AgentState(policy=params, opt=optimizer(config).init(params), step=jnp.zeros((), jnp.int32),
                       obs_stats=stats, average=params if config.ema_decay > 0 else None, teacher=teacher,

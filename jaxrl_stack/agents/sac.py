@@ -76,6 +76,11 @@ class Config:
     def __post_init__(self):
         if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) or self.n_step < 1:
             raise ValueError(f"agent.n_step={self.n_step!r} is not valid; valid choices: an integer >= 1")
+        for name in ("hidden", "critic_hidden"):
+            widths = getattr(self, name)
+            if any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in widths):
+                raise ValueError(f"agent.{name}={widths!r} is not valid; valid choices: widths >= 1, for example "
+                                 "256,256")
         ignored = tuple(self.ignore_obs)
         if (any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in ignored)
                 or len(set(ignored)) != len(ignored)):
