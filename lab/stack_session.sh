@@ -18,8 +18,9 @@
 #   sac_all_wide_no_ln:S the sac_all_wide job without LayerNorm in the critics (--agent.critic_layer_norm false)
 #   sac_all_wide_no_ln_fallen:S the sac_all_wide_no_ln job with a tenth of training episodes starting with red on
 #                    its side (--env.fallen 0.1), as that job's failures on triplets 4 and 5 mostly follow a fall
-#   sac_triplet5:S   the sac_curriculum3 job on triplet 5 alone (--env.triplet 5): a specialist, so that the
-#                    every-triplet agents' shortfall there can be split into the mixture's cost and the task's
+#   sac_tripletK:S   the sac_curriculum3 job on triplet K (1-5) alone (--env.triplet K): a specialist, so that
+#                    the every-triplet agents' shortfall there can be split into the mixture's cost and the
+#                    task's; the labellers of dagger_specialists
 #   sac_all_utd16:S  the sac_all job with 16 updates per vectorised step (--train.updates_per_step 16)
 #   sac_all_wide_w45:S the sac_all_wide job drawing triplets 4 and 5 more often and 2 less often
 #                    (--env.triplet_weights 1,0.5,1,1.5,2)
@@ -48,6 +49,10 @@
 #   tdmpc_curriculum_n3:S the tdmpc_curriculum job with 3-step TD targets (--agent.n_step 3), as the sac preset;
 #                    its evaluations also score the noisy policy prior that acts in training (--train.eval_sampled true)
 #   dagger:S         jaxrl-stack train --env stack --agent dagger --preset gpu --seed S (imitating the oracle)
+#   dagger_specialists:S the dagger job on every triplet (--env.triplet 0), a 512x3 policy, no oracle envs
+#                    (--train.demo_envs 0), each state labelled by the specialist of its triplet
+#                    (--agent.triplet_teachers: runs/stack/sac_tripletK-s0 for K 1-5, or the five folders,
+#                    comma-separated, in SPECIALISTS; run the sac_tripletK jobs first on the same machine)
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
 #                    frames per vectorised step
 #   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
@@ -118,6 +123,7 @@ tdmpc_wide=(--env stack --agent tdmpc --preset gpu --agent.plan_explore false --
 curriculum=(--train.demo_envs 0 --env.held 0.2 --env.pregrasp 0.2 --env.above 0.2)  # the sac preset's starts
 sac=(--env stack --agent sac --preset gpu)  # the sac job
 sac0=("${sac[@]}" --agent.constant_obs_std 0)  # the sac preset before it held features
+specialists=${SPECIALISTS:-$(printf "$runs/sac_triplet%s-s0," 1 2 3 4 5 | sed 's/,$//')}  # dagger_specialists'
 teacher=${TEACHER:-$runs/sac-s0}  # the sac run folder that labels the dagger_*sac jobs' states
 tops=()  # the run folders (one per job, a sweep's holding its seeds'), evaluated and brought back
 for job in "${jobs[@]}"; do
@@ -141,7 +147,7 @@ for job in "${jobs[@]}"; do
                               --agent.critic_hidden 1024,1024,512 --agent.critic_layer_norm false) ;;
     sac_all_wide_no_ln_fallen) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                                      --agent.critic_hidden 1024,1024,512 --agent.critic_layer_norm false --env.fallen 0.1) ;;
-    sac_triplet5) args=("${sac0[@]}" --env.triplet 5) ;;
+    sac_triplet[1-5]) args=("${sac0[@]}" --env.triplet "${name#sac_triplet}") ;;
     sac_all_utd16) args=("${sac0[@]}" --env.triplet 0 --train.updates_per_step 16) ;;
     sac_demos) args=("${sac0[@]}" "${demos[@]}") ;;
     sac_demos_triplet0) args=("${sac0[@]}" "${demos[@]}" --env.triplet 0) ;;
@@ -158,6 +164,8 @@ for job in "${jobs[@]}"; do
     tdmpc_curriculum_n3) args=("${tdmpc_wide[@]}" "${curriculum[@]}" --agent.n_step 3
                           --train.eval_sampled true) ;;
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
+    dagger_specialists) args=(--env stack --agent dagger --preset gpu --env.triplet 0 --train.demo_envs 0
+                              --agent.hidden 512,512,512 --agent.triplet_teachers "$specialists") ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
@@ -192,7 +200,7 @@ for job in "${jobs[@]}"; do
                     --train.updates_per_step 8 --train.capacity_per_env 4000 --train.warmup_steps 64000
                     --agent.pretrain_steps 10000 --train.total_steps 2048000 --train.eval_every 64000
                     --train.eval_episodes 20 "${curriculum[@]}") ;;
-    *) echo "unknown job $name: $(sed -n 's/^    \([a-z0-9_]*\)) args=.*/\1/p' "$0" | paste -sd, - | sed 's/,/, /g')"; exit 2 ;;
+    *) echo "unknown job $name: $(sed -n 's/^    \([^) ]*\)) args=.*/\1/p' "$0" | paste -sd, - | sed 's/,/, /g')"; exit 2 ;;
   esac
   d=$runs/$name-s$tag log=$out/$name-s$tag.log
   if [ -f "$d/final.json" ] && [ ! -f "$d/state.npz" ]; then  # finished in an earlier call: only evaluated again
