@@ -82,6 +82,9 @@ from jaxrl_stack.agents.slac import CONV_DTYPES, model_images
 from jaxrl_stack.networks import MLP, ConvEncoder, SpatialSoftmaxEncoder
 
 ENCODERS = {"conv": ConvEncoder, "spatial_softmax": SpatialSoftmaxEncoder}
+# The red, green and blue half extents of triplets 1-5 [5, 9], as features 51-59 of the state hold them.
+TRIPLET_SIZES = np.array([[h for shape in TRIPLETS[k].shapes for h in shape.half_extents] for k in sorted(TRIPLETS)],
+                         np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,7 +201,8 @@ class AgentState:
     obs_stats: Any  # sac's running statistics of the state with obs_norm (or state_loss on pixels), else None
     average: Any  # the moving average of `policy` that acts, with ema_decay > 0, else None
     teacher: Any  # the sac teacher's state with a teacher folder (actor and observation statistics; the critic
-    # too with q_weight > 0), else None; with triplet_teachers a tuple of five such states (None: the oracle)
+    # too with q_weight > 0), else None; with triplet_teachers a tuple of such states (None: the oracle), one per
+    # distinct entry (distinct_labellers)
     config: Config = struct.field(pytree_node=False)
     spec: Any = struct.field(pytree_node=False)
 
@@ -287,10 +291,15 @@ def load_teacher(folder: str, spec, critic: bool = False, option: str = "agent.t
 def triplet_index(states):
     """The position (0-4, for triplets 1-5) of the triplet whose red, green and blue half extents are nearest
     to those in stack states [B, D] (features 51-59, exact constants of each triplet)."""
-    table = np.array([[h for shape in TRIPLETS[k].shapes for h in shape.half_extents] for k in sorted(TRIPLETS)],
-                     np.float32)  # [5, 9]
     sizes = states[:, layout.HALF_EXTENTS]
-    return jnp.argmin(jnp.sum((sizes[:, None, :] - table[None]) ** 2, -1), -1)
+    return jnp.argmin(jnp.sum((sizes[:, None, :] - TRIPLET_SIZES[None]) ** 2, -1), -1)
+
+
+def distinct_labellers(entries: tuple) -> tuple[tuple, tuple]:
+    """triplet_teachers' distinct entries in order of first appearance, and each triplet's position among
+    them: a folder named for several triplets is loaded, stored and run once."""
+    distinct = tuple(dict.fromkeys(entries))
+    return distinct, tuple(distinct.index(e) for e in entries)
 
 
 def teacher_value(teacher, states, actions):
@@ -308,11 +317,12 @@ def _label(teacher, states):
 
 def labels(state: AgentState, states):
     """The teacher's actions at a batch of stack states [B, D]; with triplet_teachers, each state's from the
-    labeller of its triplet (every labeller acts on the whole batch, then each row takes its own)."""
+    labeller of its triplet (each distinct labeller acts on the whole batch, then each row takes its own)."""
     if not state.config.triplet_teachers:
         return _label(state.teacher, states)
-    every = jnp.stack([_label(teacher, states) for teacher in state.teacher])  # [5, B, 5]
-    return jnp.take_along_axis(every, triplet_index(states)[None, :, None], 0)[0]
+    every = jnp.stack([_label(teacher, states) for teacher in state.teacher])  # [distinct, B, 5]
+    which = jnp.asarray(distinct_labellers(state.config.triplet_teachers)[1])[triplet_index(states)]  # [B]
+    return jnp.take_along_axis(every, which[None, :, None], 0)[0]
 
 
 def init(key, spec, config: Config) -> AgentState:
@@ -336,9 +346,10 @@ def init(key, spec, config: Config) -> AgentState:
         example = jnp.zeros((1, size))
         stats = sac.init_stats(config, size)
     if config.triplet_teachers:
-        teacher = tuple(None if folder == "oracle" else
-                        load_teacher(folder, spec, option=f"agent.triplet_teachers entry {k}")
-                        for k, folder in zip(sorted(TRIPLETS), config.triplet_teachers))
+        distinct, _ = distinct_labellers(config.triplet_teachers)
+        teacher = tuple(None if folder == "oracle" else load_teacher(
+            folder, spec, option=f"agent.triplet_teachers entry {config.triplet_teachers.index(folder) + 1}")
+            for folder in distinct)
     else:
         teacher = None if config.teacher == "oracle" else load_teacher(config.teacher, spec, config.q_weight > 0)
     params = net.init(key, example, True) if config.state_loss > 0 else net.init(key, example)
