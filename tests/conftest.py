@@ -8,7 +8,13 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # slower runs. The few tests whose programs run long (the oracle's 400-step rollouts) compile theirs at
 # XLA's default level 3, through jax.jit(..., compiler_options={"xla_backend_optimization_level": 3}).
 # Both sides of every comparison are compiled alike.
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1 --xla_backend_optimization_level=0")
+# XLA's older CPU fusion emitters (xla_cpu_use_fusion_emitters=false) compile the suite's programs in about two
+# thirds of the time. They contract a * b + c into one FMA wherever a fusion allows it, so that two programs of
+# the same arithmetic (the gymnasium door's step and the env's own) could round differently; AVX, the newest
+# instruction set below AVX2, has no FMA, so that float results do not depend on fusion, as with the default
+# emitters. XLA aborts on a flag it does not know: drop the first once jaxlib has none.
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1 --xla_backend_optimization_level=0 "
+                                   "--xla_cpu_use_fusion_emitters=false --xla_cpu_max_isa=AVX")
 
 # One persistent compilation cache for the whole session, shared by pytest-xdist workers and by the
 # subprocesses the tests start: many tests compile the same tiny program, and each compile after the
