@@ -161,9 +161,9 @@ def test_critic_model_weight_trains_the_model_on_the_critics_loss(state, batch):
     for name in ("actor", "critic", "target_critic", "log_alpha"):
         assert jax.tree.all(jax.tree.map(jnp.array_equal, getattr(on_next, name), getattr(off_next, name)))
     assert not jax.tree.all(jax.tree.map(jnp.array_equal, on_next.model, off_next.model))
-    pretrain = jax.jit(slac.pretrain_update)
-    assert jax.tree.all(jax.tree.map(jnp.array_equal, pretrain(on, batch, key)[0].model,
-                                     pretrain(state, batch, key)[0].model))
+    # Pre-training with the weight is the very program without it (so it leaves the same model), traced, not compiled.
+    pretrain = lambda s: str(jax.make_jaxpr(slac.pretrain_update)(s, batch, key))  # noqa: E731
+    assert pretrain(on) == pretrain(state)
     with pytest.raises(ValueError, match="critic_model_weight=-1.0 is not valid"):
         slac.Config(critic_model_weight=-1.0)
 
