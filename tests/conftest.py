@@ -33,7 +33,10 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # workers finish together. With `--dist loadfile --no-loadscope-reorder` (the Makefile's), pytest-xdist
 # hands out files in this collection order; the rest keep theirs.
 SLOW_FIRST = {name: i for i, name in enumerate(
-    ("test_sharding.py", "test_stack.py", "test_loop.py", "test_slac.py", "test_camera.py"))}
+    ("test_sharding.py", "test_dagger.py", "test_stack.py", "test_loop.py", "test_camera.py", "test_slac.py",
+     "test_pixel_probe.py", "test_cli.py", "test_tdmpc.py", "test_bench_peers.py", "test_envs.py", "test_sac.py",
+     "test_gym.py", "test_train.py", "test_dagger_errors.py", "test_slac_probe.py", "test_sac_asym.py",
+     "test_bench_slac_update.py", "test_config.py", "test_replay.py", "test_networks.py"))}
 
 
 def pytest_collection_modifyitems(items):
