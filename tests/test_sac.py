@@ -149,13 +149,19 @@ def test_ignored_features_change_neither_updates_nor_actions():
         assert not np.allclose(a.obs_stats["var"][2], b.obs_stats["var"][2])
     with pytest.raises(ValueError, match=r"agent.ignore_obs=\(1, 1\) is not valid"):
         sac.Config(ignore_obs=(1, 1))
+    with pytest.raises(ValueError, match="indices below its 3 observation features"):
+        sac.init(jax.random.PRNGKey(0), SPEC, sac.Config(ignore_obs=(3,)))
+
+
+def test_widths_that_are_not_positive_integers_are_one_line_errors():
+    import pytest
+
     from jaxrl_stack.config import ConfigError, resolve
+
     for option, bad in (("agent.critic_hidden", "wide"), ("agent.critic_hidden", "64,0"), ("agent.hidden", "x")):
         with pytest.raises(ConfigError, match=f"{option}") as e:  # a line before anything is built, not a traceback
             resolve("toy_point", "sac", 0, {option: bad}, profile=None)
         assert "\n" not in str(e.value)
-    with pytest.raises(ValueError, match="indices below its 3 observation features"):
-        sac.init(jax.random.PRNGKey(0), SPEC, sac.Config(ignore_obs=(3,)))
 
 
 def test_features_constant_in_training_are_held_at_their_mean():
