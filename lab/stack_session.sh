@@ -53,6 +53,9 @@
 #                    (--train.demo_envs 0), each state labelled by the specialist of its triplet
 #                    (--agent.triplet_teachers: runs/stack/sac_tripletK-s0 for K 1-5, or the five folders,
 #                    comma-separated, in SPECIALISTS; run the sac_tripletK jobs first on the same machine)
+#   dagger_specialist5:S the dagger_specialists job on triplet 5 alone (--env.triplet 5), labelled by the triplet-5
+#                    specialist only (--agent.teacher runs/stack/sac_triplet5-s0): how near one labeller's
+#                    student comes to it on that triplet, against the every-triplet student's distance there
 #   dagger_specialists_big:S the dagger_specialists job with a 1024x3 policy, 16 updates per vectorised step
 #                    and the learning rate decaying to a tenth over the run's 30k updates (--agent.hidden
 #                    1024,1024,1024 --train.updates_per_step 16 --agent.lr_decay_updates 30000)
@@ -169,6 +172,8 @@ for job in "${jobs[@]}"; do
     dagger) args=(--env stack --agent dagger --preset gpu) ;;
     dagger_specialists) args=(--env stack --agent dagger --preset gpu --env.triplet 0 --train.demo_envs 0
                               --agent.hidden 512,512,512 --agent.triplet_teachers "$specialists") ;;
+    dagger_specialist5) args=(--env stack --agent dagger --preset gpu --env.triplet 5 --train.demo_envs 0
+                              --agent.hidden 512,512,512 --agent.teacher "$runs/sac_triplet5-s0") ;;
     dagger_specialists_big) args=(--env stack --agent dagger --preset gpu --env.triplet 0 --train.demo_envs 0
                                   --agent.hidden 1024,1024,1024 --train.updates_per_step 16
                                   --agent.lr_decay_updates 30000 --agent.triplet_teachers "$specialists") ;;
