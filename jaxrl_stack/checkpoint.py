@@ -38,14 +38,33 @@ def save(path, agent_state) -> Path:
 
 
 def restore(path, target_state):
-    """Restores into the structure of `target_state` (an agent state built with the same config)."""
+    """Restores into the structure of `target_state`: an agent state built with the same config, or with
+    the agent's training-only options at their defaults (`Agent.training_only`), whose state has no place
+    for what only training reads, such as a DAgger teacher's parameters. Those saved entries are left
+    out; every entry the target has must be saved with its shape and dtype."""
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
     abstract = jax.tree.map(np.asarray, serialization.to_state_dict(jax.device_get(target_state)))
     with ocp.StandardCheckpointer() as ckpt:
-        tree = ckpt.restore(path, abstract)
-    return serialization.from_state_dict(target_state, tree)
+        saved = ckpt.restore(path)  # as saved: the target's entries are picked from it below
+    return serialization.from_state_dict(target_state, _select(abstract, saved))
+
+
+def _select(target, saved, where: str = ""):
+    """The entries of the saved state dict that the target state dict has, checked against its arrays."""
+    if target is None:
+        return None
+    if isinstance(target, dict):
+        missing = [k for k in target if not isinstance(saved, dict) or k not in saved]
+        if missing:
+            raise ValueError(f"the checkpoint has no {where}{missing[0]}")
+        return {k: _select(v, saved[k], f"{where}{k}/") for k, v in target.items()}
+    value = np.asarray(saved)
+    if value.shape != target.shape or value.dtype != target.dtype:
+        raise ValueError(f"the checkpoint's {where.rstrip('/')} is {value.dtype}{list(value.shape)}, "
+                         f"not {target.dtype}{list(target.shape)}")
+    return value
 
 
 def config_hash(config: dict) -> str:

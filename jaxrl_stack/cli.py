@@ -410,7 +410,8 @@ def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> 
 
 def eval_config(run_dir: Path, overrides: dict, episodes: int):
     """(the RunConfig that `eval` runs, its sweep's seed count or 0): the saved config with its training-only
-    env options (a curriculum, triplet weights) at their defaults, as training's own evaluations run the task,
+    env options (a curriculum, triplet weights) and agent options (`Agent.training_only`) at their defaults,
+    as training's own evaluations run the task,
     then `overrides` ({"env.triplet": "3"}) applied, so that another triplet is valid for a run trained with
     triplet weights. Besides env options, `overrides` may change only the agent's acting options
     (`Agent.eval_options`); any other is a one-line ConfigError."""
@@ -431,7 +432,7 @@ def eval_config(run_dir: Path, overrides: dict, episodes: int):
     except ValueError:  # an unknown env or option: load_run_config names it
         task = saved["env_options"]
     reset = {f"env.{k}": v for k, v in task.items() if v != saved["env_options"][k]}
-    run = load_run_config(run_dir, {**reset, **overrides, "train.eval_episodes": episodes})
+    run = load_run_config(run_dir, {**reset, **overrides, "train.eval_episodes": episodes}, acting=True)
     return run, 0 if seed_folder else int(saved.get("seeds") or 0)
 
 

@@ -319,8 +319,12 @@ def sweep_seed_folder(run_dir) -> tuple[Path, int] | None:
     return run_dir.parent, int(match.group(1))
 
 
-def load_run_config(run_dir, overrides: dict | None = None) -> RunConfig:
+def load_run_config(run_dir, overrides: dict | None = None, acting: bool = False) -> RunConfig:
     """The RunConfig saved in a run folder, checked as `resolve` checks a new run's.
+
+    With `acting`, the agent's training-only options (`Agent.training_only`) are at their defaults
+    before anything is checked: the agent that only acts (`eval`), which needs, for example, no teacher's
+    run folder.
 
     A sweep's seed folder (`D/seed_3`) gives the sweep's config with that seed: the run that
     `train --seed 3` with the same options makes. `overrides` ({"env.triplet": "2"}) change options
@@ -340,6 +344,10 @@ def load_run_config(run_dir, overrides: dict | None = None) -> RunConfig:
     saved = {f"{group}.{name}": value for group, key in (("agent", "agent_config"), ("env", "env_options"),
                                                          ("train", "train"))
              for name, value in cfg[key].items()}
+    if acting and cfg["agent"] in agents.names():  # an unknown agent: resolve names it
+        module = agents.get(cfg["agent"])
+        defaults = {f.name: f.default for f in dataclasses.fields(module.Config)}
+        saved.update({f"agent.{k}": defaults[k] for k in module.training_only if k in cfg["agent_config"]})
     try:
         run = resolve(cfg["env"], cfg["agent"], cfg["seed"], saved, profile=None)
     except ConfigError as e:

@@ -13,7 +13,7 @@ from envs.stack import layout
 from envs.stack.oracle import policy as oracle_policy
 from jaxrl_stack import agents, cli, train
 from jaxrl_stack.agents import dagger
-from jaxrl_stack.config import ConfigError, resolve
+from jaxrl_stack.config import ConfigError, load_run_config, resolve
 
 SIZE = 16
 PIXEL_SPEC = envs.EnvSpec(obs={"pixels": jax.ShapeDtypeStruct((SIZE, SIZE, 3), jnp.uint8),
@@ -256,21 +256,33 @@ def test_pixel_training_is_one_trace(monkeypatch):
     assert traces == [(1, 8) + envs.spec(envs.make("stack_pixels", size=SIZE)).obs["pixels"].shape] * 2
 
 
-def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_path, capsys):
+def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder_without_its_teacher(tmp_path, capsys):
     # A pixel policy's run folder (its config.json and checkpoint/, as training leaves them) for triplet 1's
-    # cameras, evaluated on triplet 4: the saved pixel agent acts on triplet 4's images (its objects' shapes), and
-    # the JSON names the one option changed.
+    # cameras, labelled by a sac teacher whose folder is then gone, evaluated on triplet 4: the saved pixel
+    # agent acts on triplet 4's images (its objects' shapes), and the JSON names the one option changed.
+    # Resuming still needs the teacher, whose labels training reads.
     import json
+    import shutil
 
     from jaxrl_stack import checkpoint
 
+    _sac_teacher(tmp_path / "sac")
     run = resolve("stack_pixels", "dagger", 0, {"env.size": "8", "env.episode_steps": "6", "agent.base_depth": "4",
-                                                "agent.feature_size": "8", "agent.hidden": "8"}, profile="cpu")
+                                                "agent.feature_size": "8", "agent.hidden": "8",
+                                                "agent.teacher": str(tmp_path / "sac")}, profile="cpu")
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps(run.to_json()))
     spec = envs.spec(envs.make("stack_pixels", **run.env_options))
-    checkpoint.save(run_dir / "checkpoint", dagger.init(jax.random.PRNGKey(5), spec, run.agent_config))
+    saved = dagger.init(jax.random.PRNGKey(5), spec, run.agent_config)
+    checkpoint.save(run_dir / "checkpoint", saved)
+    shutil.rmtree(tmp_path / "sac")
+    acting, _ = cli.eval_config(run_dir, {}, 3)
+    assert acting.agent_config.teacher == "oracle" and acting.agent_config.hidden == (8,)
+    restored = cli.restore_checkpoints(acting, [run_dir])[0]
+    assert restored.teacher is None
+    for a, b in zip(jax.tree.leaves(restored.policy), jax.tree.leaves(saved.policy), strict=True):
+        np.testing.assert_array_equal(a, b)
     assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "4", "--episodes", "3", "--json"]) == 0
     ev = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert ev["changed_env_options"] == {"triplet": 4} and ev["episodes"] == 3
@@ -278,6 +290,9 @@ def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder(tmp_pat
     assert 0.0 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["return_mean"])
     assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "6"]) == 2
     assert "env.triplet" in capsys.readouterr().err
+    dagger._load_teacher.cache_clear()  # as a new process finds it: the teacher was loaded while it was there
+    with pytest.raises(ConfigError, match=r"agent.teacher=.*no run folder"):
+        load_run_config(run_dir)
 
 
 def _sac_teacher(folder, obs=None, seed=3, env_options=None):

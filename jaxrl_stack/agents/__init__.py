@@ -36,6 +36,10 @@ Optional, with the default that an agent without the feature needs:
         (TD-MPC's eval_plan and planner settings), so `jaxrl-stack eval --agent.NAME VALUE` may change
         them on a trained run.
         Default: none.
+    training_only: tuple of Config field names that only training reads (DAgger's teachers), so `eval`
+        builds the agent with each at its default and restores the checkpoint without what they add:
+        a trained run evaluates without, for example, its teacher's run folder.
+        Default: none.
 
 A new agent is one module plus one line in `_REGISTRY`.
 """
@@ -79,6 +83,7 @@ class Agent:
     crosses_episodes: Callable = within_episodes
     needs_state: bool = False
     eval_options: tuple = ()
+    training_only: tuple = ()
 
     def __post_init__(self):
         if self.pretrain_steps is not no_pretraining and self.pretrain_update is None:

@@ -16,7 +16,7 @@ A trained teacher is the distillation route of an asymmetric setup: RL on the st
 cameras that regresses onto it. Its labels change smoothly with the state, while the oracle's jump where
 it switches phase at a threshold, and a regression blurs each jump. The teacher's parameters are
 loaded when the agent is built and travel in its state (and its checkpoint) as constants, so its folder
-must still be there when a checkpoint is restored for `eval`.
+must still be there to resume a run; `eval` builds the policy alone (`training_only`) and needs it not.
 
 Ross, Gordon and Bagnell 2011 ("A Reduction of Imitation Learning and Structured Prediction to No-Regret
 Online Learning"): the policy acts, every visited state goes to the replay, and each update regresses the
@@ -430,4 +430,4 @@ def batch_size(config: Config) -> int:
 
 
 AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
-              batch_size=batch_size, needs_state=True)
+              batch_size=batch_size, needs_state=True, training_only=("teacher", "triplet_teachers", "q_weight"))
