@@ -95,6 +95,9 @@
 #                    the pixels, and evaluation uses the agent alone
 #   slac_demos_cmw:S the slac_demos job whose model also descends the critics' TD loss
 #                    (--agent.critic_model_weight 1000), so its encoder learns what the values need
+# With LABELLERS=1 set, acting-only copies of the sac runs (lab/labellers.py) come back in
+# OUT_DIR/labellers.tar.gz: extracted into runs/ here and carried (carry: ["runs/labellers"]) they label
+# the dagger_specialists* jobs on a fresh machine, SPECIALISTS naming runs/labellers/FOLDER.
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
 # With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
@@ -247,6 +250,11 @@ if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once,
   done
   wait
   for f in "${tops[@]}"; do e=$out/eval-$f; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
+fi
+if [ -n "${LABELLERS:-}" ]; then  # acting-only copies of the sac runs (lab/labellers.py), about 3 MB each
+  sacs=(); for f in "${tops[@]}"; do [ -d "$runs/$f/checkpoint" ] && grep -q '"agent": "sac"' "$runs/$f/config.json" && sacs+=("$runs/$f"); done
+  [ ${#sacs[@]} -gt 0 ] && python3 lab/labellers.py "$runs/labellers" "${sacs[@]}" > /dev/null \
+    && tar -C "$runs" -czf "$out/labellers.tar.gz" labellers
 fi
 # One archive of every run folder (replay excluded; checkpoints only with CHECKPOINTS=1, as a wide sweep's
 # are 53 MB a seed) and the logs: few files come back.

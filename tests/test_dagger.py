@@ -337,6 +337,20 @@ def test_a_sac_teacher_labels_the_states_with_its_deterministic_action(tmp_path,
     _, metrics = update(state, batch, jax.random.PRNGKey(7))
     want = np.mean(np.sum((np.asarray(action) - np.asarray(expected[:8])) ** 2, -1))
     np.testing.assert_allclose(metrics["imitation_loss"], want, rtol=1e-4)
+    # A folder whose checkpoint holds only what acting reads (sac.acting_state) labels the same; it has no
+    # critic for q_weight to climb, which is a one-line error naming the folder.
+    import shutil
+
+    from jaxrl_stack import checkpoint
+
+    (tmp_path / "acting").mkdir()
+    shutil.copy(tmp_path / "sac" / "config.json", tmp_path / "acting")
+    checkpoint.save(tmp_path / "acting" / "checkpoint", sac.acting_state(teacher))
+    small = dagger.load_teacher(tmp_path / "acting", PIXEL_SPEC)
+    np.testing.assert_allclose(sac.act(small, (), stack_states, None, None, False)[0], expected, atol=1e-6)
+    with pytest.raises(ValueError, match=r"^agent.teacher=.*acting.* is not valid: the checkpoint has no critic") as e:
+        dagger.load_teacher(tmp_path / "acting", PIXEL_SPEC, critic=True)
+    assert "\n" not in str(e.value)
 
 
 def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):

@@ -17,6 +17,7 @@ cameras that regresses onto it. Its labels change smoothly with the state, while
 it switches phase at a threshold, and a regression blurs each jump. The teacher's parameters are
 loaded when the agent is built and travel in its state (and its checkpoint) as constants, so its folder
 must still be there to resume a run; `eval` builds the policy alone (`training_only`) and needs it not.
+A folder whose checkpoint holds only `sac.acting_state` (the actor and its statistics) labels as well.
 
 Ross, Gordon and Bagnell 2011 ("A Reduction of Imitation Learning and Structured Prediction to No-Regret
 Online Learning"): the policy acts, every visited state goes to the replay, and each update regresses the
@@ -275,11 +276,14 @@ def _load_teacher(folder: str, spec, critic: bool, option: str):
         raise ValueError(f"{invalid}: no checkpoint/ in it (train with train.checkpoint true); valid choices: "
                          "oracle, or the folder of a sac run on the stack env")
     with jax.ensure_compile_time_eval():  # concrete arrays, also when init is traced
-        template = sac.init(jax.random.PRNGKey(0), spec, run.agent_config)
-        restored = checkpoint.restore(path, template)
-    # Labels read the actor and the observation statistics only; q_weight reads the critic as well.
-    return jax.tree.map(np.asarray, restored.replace(critic=restored.critic if critic else None, target_critic=None,
-                                                     actor_opt=None, critic_opt=None, alpha_opt=None))
+        # Labels read the actor and the observation statistics only; q_weight reads the critic as well. Only
+        # those are restored, so a checkpoint of sac.acting_state's labels as well.
+        template = sac.acting_state(sac.init(jax.random.PRNGKey(0), spec, run.agent_config), critic)
+        try:
+            restored = checkpoint.restore(path, template)
+        except ValueError as e:
+            raise ValueError(f"{invalid}: {e}; valid choices: oracle, or the folder of a sac run on the stack env") from None
+    return jax.tree.map(np.asarray, restored)
 
 
 def load_teacher(folder: str, spec, critic: bool = False, option: str = "agent.teacher"):

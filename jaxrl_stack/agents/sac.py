@@ -214,6 +214,14 @@ def batch_size(config: Config) -> int:
     return config.batch_size
 
 
+def acting_state(state: AgentState, critic: bool = False) -> AgentState:
+    """The state without what only its updates read (the target critic, the optimisers' states) and,
+    unless `critic`, without the critics: what labelling states with `act` needs (dagger's teachers),
+    a tenth of the checkpoint of a wide agent."""
+    return state.replace(critic=state.critic if critic else None, target_critic=None, actor_opt=None,
+                         critic_opt=None, alpha_opt=None)
+
+
 def act(state: AgentState, carry, obs, first, key, explore: bool):
     actor = actor_network(state.config, state.spec.action_size)
     obs = features(state.config, state.obs_stats, state_obs(obs))
