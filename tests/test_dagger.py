@@ -290,7 +290,6 @@ def test_a_pixel_policy_evaluates_on_another_triplet_from_its_run_folder_without
     assert 0.0 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["return_mean"])
     assert cli.main(["eval", "--run-dir", str(run_dir), "--env.triplet", "6"]) == 2
     assert "env.triplet" in capsys.readouterr().err
-    dagger._load_teacher.cache_clear()  # as a new process finds it: the teacher was loaded while it was there
     with pytest.raises(ConfigError, match=r"agent.teacher=.*no run folder"):
         load_run_config(run_dir)
 

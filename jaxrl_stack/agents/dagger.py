@@ -288,8 +288,10 @@ def _load_teacher(folder: str, spec, critic: bool, option: str):
 
 def load_teacher(folder: str, spec, critic: bool = False, option: str = "agent.teacher"):
     """The sac agent state saved in `folder`, for a stack env of `spec`, with its critic when `critic`: a
-    one-line ValueError, naming `option`, for a folder that holds no such agent."""
-    return _load_teacher(str(folder), teacher_spec(spec), bool(critic), option)
+    one-line ValueError, naming `option`, for a folder that holds no such agent (also one that was loaded
+    before and has gone since: it is not served from memory)."""
+    load = _load_teacher if (Path(folder) / "checkpoint").is_dir() else _load_teacher.__wrapped__
+    return load(str(folder), teacher_spec(spec), bool(critic), option)
 
 
 def triplet_index(states):
