@@ -2,7 +2,7 @@
 
 Each copy holds the run's config.json and a checkpoint of `sac.acting_state` (the actor, its observation
 statistics and temperature), which `--agent.teacher` and `--agent.triplet_teachers` read as they read the
-whole run: a wide agent's 53 MB checkpoint becomes about 3 MB, small enough to come back from a GPU
+whole run: a wide agent's 53 MB checkpoint becomes 2.1 MB, small enough to come back from a GPU
 machine and to travel to the next one with the call's `carry`. The copy cannot be resumed or evaluated
 as a sac run.
 

@@ -251,7 +251,7 @@ if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once,
   wait
   for f in "${tops[@]}"; do e=$out/eval-$f; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
 fi
-if [ -n "${LABELLERS:-}" ]; then  # acting-only copies of the sac runs (lab/labellers.py), about 3 MB each
+if [ -n "${LABELLERS:-}" ]; then  # acting-only copies of the sac runs (lab/labellers.py), 2.1 MB for a wide one
   sacs=(); for f in "${tops[@]}"; do [ -d "$runs/$f/checkpoint" ] && grep -q '"agent": "sac"' "$runs/$f/config.json" && sacs+=("$runs/$f"); done
   [ ${#sacs[@]} -gt 0 ] && python3 lab/labellers.py "$runs/labellers" "${sacs[@]}" > /dev/null \
     && tar -C "$runs" -czf "$out/labellers.tar.gz" labellers

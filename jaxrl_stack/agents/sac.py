@@ -217,7 +217,7 @@ def batch_size(config: Config) -> int:
 def acting_state(state: AgentState, critic: bool = False) -> AgentState:
     """The state without what only its updates read (the target critic, the optimisers' states) and,
     unless `critic`, without the critics: what labelling states with `act` needs (dagger's teachers),
-    a tenth of the checkpoint of a wide agent."""
+    in a checkpoint a fraction of the whole state's size."""
     return state.replace(critic=state.critic if critic else None, target_critic=None, actor_opt=None,
                          critic_opt=None, alpha_opt=None)
 
