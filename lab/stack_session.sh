@@ -59,8 +59,9 @@
 #   dagger_specialists_big:S the dagger_specialists job with a 1024x3 policy, 16 updates per vectorised step
 #                    and the learning rate decaying to a tenth over the run's 30k updates (--agent.hidden
 #                    1024,1024,1024 --train.updates_per_step 16 --agent.lr_decay_updates 30000)
-#   dagger_specialists_wide:S the dagger_specialists_big job at a constant learning rate (no --agent.lr_decay_updates),
-#                    which tells the width and the update count from the decay
+#   dagger_specialists_wide:S the dagger_specialists_big job at a constant learning rate (no --agent.lr_decay_updates)
+#                    and twice as long (--train.total_steps 4096000): its 2.05M row tells the width and the
+#                    update count from the decay, and its last rows whether more updates still help
 #   dagger_pixels:S  the same policy on the two cameras (--env stack_pixels; replay 6.4 GB), 16 updates of 512
 #                    frames per vectorised step
 #   dagger_pixels4:S the dagger_pixels job at 4 updates per vectorised step (--train.updates_per_step 4)
@@ -184,7 +185,7 @@ for job in "${jobs[@]}"; do
                                   --agent.lr_decay_updates 30000 --agent.triplet_teachers "$specialists") ;;
     dagger_specialists_wide) args=(--env stack --agent dagger --preset gpu --env.triplet 0 --train.demo_envs 0
                                    --agent.hidden 1024,1024,1024 --train.updates_per_step 16
-                                   --agent.triplet_teachers "$specialists") ;;
+                                   --train.total_steps 4096000 --agent.triplet_teachers "$specialists") ;;
     dagger_pixels) args=(--env stack_pixels --agent dagger --preset gpu) ;;
     dagger_pixels4) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 4) ;;
     dagger_pixels32) args=(--env stack_pixels --agent dagger --preset gpu --train.updates_per_step 32) ;;
