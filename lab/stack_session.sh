@@ -101,10 +101,10 @@
 # the dagger_specialists* jobs on a fresh machine, SPECIALISTS naming runs/labellers/FOLDER.
 # With SEQUENTIAL=1 set, the jobs run one after another, each alone on the GPU with its own BUDGET_S
 # (the SAC preset makes 43k env-steps/s alone on an H100, about 12k each with three runs sharing it).
-# With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5
-# (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json; a sweep's folder evaluates its
-# seeds in one program), one JSON line per seed and triplet in OUT_DIR/evals.jsonl, the input of
-# experiments/stack_table.py --evals. The evaluations, one per job and triplet, run at once; 11 of
+# With EVAL_EPISODES=N set, each run's last checkpoint is then evaluated on triplets 1-5, or on those of
+# EVAL_TRIPLETS ("4 5") (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json; a sweep's
+# folder evaluates its seeds in one program), one JSON line per seed and triplet in OUT_DIR/evals.jsonl,
+# the input of experiments/stack_table.py --evals. The evaluations, one per job and triplet, run at once; 11 of
 # them (50 episodes each) took 84 s together on an H200, 15 (three seeds' folders each) about 250 s on
 # an H100, 5 of a wide sweep about 200 s and 10 single-seed ones more than 190 s on an H200, so leave
 # BUDGET_S 250 s short of the call's limit, or evaluate in a call of its own. TD-MPC plans in every evaluation
@@ -244,7 +244,7 @@ done
 if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once, each taking GPU memory as needed
   for f in "${tops[@]}"; do
     e=$out/eval-$f
-    for k in 1 2 3 4 5; do
+    for k in ${EVAL_TRIPLETS:-1 2 3 4 5}; do
       XLA_PYTHON_CLIENT_PREALLOCATE=false python3 -m jaxrl_stack.cli eval --run-dir "$runs/$f" --env.triplet $k \
         --episodes "$EVAL_EPISODES" --json 2>>"$e.log" | grep '^{' > "$e-$k.json" &
     done
