@@ -9,6 +9,10 @@ Episode conventions (shared with the replay buffer):
   * `done`               this observation is the last of an episode, for any reason.
   * `info["truncation"]` the episode ended because of the time limit
                          (so `done & ~truncation` is a true termination: no bootstrap).
+  * `tasks`              optional attribute (key, ids) of an env whose episodes each
+                         draw one of several tasks: `info[key]` holds the episode's
+                         id, one of `ids`; evaluation then also reports success per
+                         task (the stack env under `triplet=0`: ("triplet", (1, ..., 5))).
 After a `done` state, the next `step` ignores its action and returns a fresh
 random reset (`first=True`, reward 0). The terminal observation is therefore
 seen by the agent and stored in the replay, which is what lets a truncated

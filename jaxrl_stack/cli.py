@@ -326,6 +326,9 @@ def _print_result(result: dict):
             continue
         if "success_rate" in r:
             print(f"  success{policy}  {100 * r['success_rate']:.1f} % ± {100 * r['success_std']:.1f}")
+        if r.get("success_by_task"):
+            print(f"  success{policy} by task  " + ", ".join(
+                f"{task} {'-' if p is None else f'{100 * p:.1f} %'}" for task, p in r["success_by_task"].items()))
         print(f"  return{policy}   {r['return_mean']:.2f} ± {r['return_std']:.2f}")
 
 
@@ -445,6 +448,12 @@ def _eval_result(out, episodes: int, suffix: str = "") -> dict:
         p = float(out[f"eval_success{suffix}"])
         # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
         result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
+    # An env of several tasks (envs.core): each one's success over the episodes that drew it, None where none did.
+    prefix = f"eval_success{suffix}_"
+    by_task = {k[len(prefix):]: float(v) for k, v in out.items()
+               if k.startswith(prefix) and not (suffix == "" and k.startswith("eval_success_sampled"))}
+    if by_task:
+        result["success_by_task"] = {k: None if math.isnan(v) else v for k, v in by_task.items()}
     return result
 
 

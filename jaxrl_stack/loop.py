@@ -128,6 +128,10 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     step_env = envs_pkg.batch_step(env)  # resets computed only when some env needs one
     eval_env = env if eval_env is None else eval_env
     eval_reset, eval_step = jax.vmap(eval_env.reset), envs_pkg.batch_step(eval_env)
+    # An env whose episodes each draw one of several tasks names them (envs.core.Env.tasks): success is then
+    # also reported per task, as the mean over the evaluation episodes that drew it (NaN where none did).
+    task_key, task_ids = getattr(eval_env, "tasks", None) or (None, ())
+    task_ids = tuple(task_ids) if has_success and len(task_ids) > 1 else ()
     if cfg.demo_envs and demo_act is None:
         raise ValueError("train.demo_envs > 0 needs a scripted policy (demo_act)")
     is_demo = jnp.arange(n) < cfg.demo_envs  # [N]
@@ -216,10 +220,12 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         return carry, metrics
 
     def episodes(agent_state, key, explore: bool):
-        """Returns [M] and successes [M] of eval_episodes episodes, from one reset of M envs."""
+        """Returns [M], successes [M] and tasks [M] (0 without task_ids) of eval_episodes episodes, from one
+        reset of M envs."""
         m = cfg.eval_episodes
         k_env, key = jax.random.split(key)
         state = eval_reset(jax.random.split(k_env, m))
+        tasks = state.info[task_key] if task_ids else jnp.zeros(m, jnp.int32)
         actor = agent.init_carry(agent_state, m)
 
         def body(c, k):
@@ -233,20 +239,23 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
 
         init_c = (state, actor, jnp.zeros(m), jnp.ones(m))
         (_, _, total, _), success = jax.lax.scan(body, init_c, jax.random.split(key, spec.episode_length))
-        return total, success.sum(0)
+        return total, success.sum(0), tasks
 
     policies = {"": False, "_sampled": True} if cfg.eval_sampled else {"": False}  # name suffix -> explore
 
     def eval_keys(suffix):
-        return (f"eval_return{suffix}", f"eval_return{suffix}_std") + ((f"eval_success{suffix}",) if has_success else ())
+        return ((f"eval_return{suffix}", f"eval_return{suffix}_std") + ((f"eval_success{suffix}",) if has_success else ())
+                + tuple(f"eval_success{suffix}_{task_key}{t}" for t in task_ids))
 
     eval_names = tuple(name for suffix in policies for name in eval_keys(suffix))
 
     def evaluate(agent_state, key):
         out = {}
         for i, (suffix, explore) in enumerate(policies.items()):
-            total, success = episodes(agent_state, jax.random.fold_in(key, i) if i else key, explore)
-            out.update(zip(eval_keys(suffix), (total.mean(), total.std(), success.mean())))
+            total, success, tasks = episodes(agent_state, jax.random.fold_in(key, i) if i else key, explore)
+            drew = [tasks == t for t in task_ids]
+            per_task = [jnp.where(d.any(), jnp.sum(success * d) / jnp.maximum(d.sum(), 1), jnp.nan) for d in drew]
+            out.update(zip(eval_keys(suffix), (total.mean(), total.std(), success.mean(), *per_task)))
         return out
 
     pretrain = None

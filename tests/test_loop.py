@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import envs
+from envs.toy import PointMass
 from jaxrl_stack import loop, train
 from jaxrl_stack.agents import sac
 from jaxrl_stack.config import resolve
@@ -264,6 +265,43 @@ def test_eval_sampled_evaluates_the_sampling_policy_too(tmp_path):
     train.train(run, tmp_path, progress=False, log=lambda m: None)
     row, = csv.DictReader(open(tmp_path / "metrics.csv"))
     assert np.isfinite(float(row["eval_return_sampled"])) and np.isfinite(float(row["eval_return_sampled_std"]))
+
+
+class _Tasks(PointMass):
+    """The point mass, each episode drawing task 1 or 2 of the three it names; success is having drawn 2."""
+
+    tasks = ("task", (1, 2, 3))
+
+    def reset(self, key):
+        state = super().reset(key)
+        task = jax.random.randint(jax.random.fold_in(key, 1), (), 1, 3)
+        return state.replace(metrics=dict(state.metrics, success=(task == 2).astype(np.float32)), info={"task": task})
+
+    def step(self, state, action):
+        out = super().step(state, action)
+        return out.replace(metrics=dict(out.metrics, success=state.metrics["success"]))
+
+
+def test_evaluation_reports_the_success_of_each_task_an_env_names():
+    # Per task, the mean success over the evaluation episodes that drew it: task 2's episodes all succeed,
+    # task 1's none, task 3 is never drawn (NaN); the overall success is their episode-weighted mean.
+    from envs import core
+
+    env = core.wrap(_Tasks(), episode_length=5)
+    program = loop.build(env, sac.AGENT, AGENT_CFG, dataclasses.replace(CFG, eval_episodes=16, eval_sampled=True))
+    assert program.eval_names == ("eval_return", "eval_return_std", "eval_success", "eval_success_task1",
+                                  "eval_success_task2", "eval_success_task3", "eval_return_sampled",
+                                  "eval_return_sampled_std", "eval_success_sampled", "eval_success_sampled_task1",
+                                  "eval_success_sampled_task2", "eval_success_sampled_task3")
+    agent_state = jax.jit(program.init)(jax.random.PRNGKey(0)).agent
+    out = jax.device_get(jax.jit(program.evaluate)(agent_state, jax.random.PRNGKey(1)))
+    for suffix in ("", "_sampled"):
+        assert out[f"eval_success{suffix}_task1"] == 0.0 and out[f"eval_success{suffix}_task2"] == 1.0
+        assert np.isnan(out[f"eval_success{suffix}_task3"]) and 0.0 < out[f"eval_success{suffix}"] < 1.0
+    # An env that names one task reports the overall success alone.
+    one = type("_OneTask", (_Tasks,), {"tasks": ("task", (1,))})()
+    assert loop.build(core.wrap(one, episode_length=5), sac.AGENT, AGENT_CFG, CFG).eval_names == (
+        "eval_return", "eval_return_std", "eval_success")
 
 
 def test_replay_rows_align_obs_action_and_the_reward_it_earned(program):

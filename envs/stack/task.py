@@ -93,6 +93,7 @@ class StackEnv:
         physics = (timestep, solver_iterations, ls_iterations, cone, impratio, pad_solimp, integrator)
         # The triplets an episode can draw (info["triplet"] is one of them; its position here indexes the tables).
         self.triplet_ids = tuple(TRIPLETS) if triplet == 0 else (triplet,)
+        self.tasks = ("triplet", self.triplet_ids)  # envs.core: success is also reported per drawn triplet
         self.triplet_logits = triplet_logits(triplet_weights, len(self.triplet_ids))
         if triplet == 0:
             self.mixture = Mixture(TRIPLETS, *physics)
