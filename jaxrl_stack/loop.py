@@ -83,6 +83,7 @@ class Program:
     num_chunks: int
     env_steps_per_iteration: int
     metric_names: tuple
+    task_names: tuple = ()  # the eval_names of per-task success: NaN where no evaluation episode drew the task
 
 
 def capacity_for(cfg: TrainConfig, action_repeat: int) -> int:
@@ -281,6 +282,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     metric_shapes = jax.eval_shape(
         lambda c: agent.update(c.agent, rb.sample(c.replay, c.key, batch, seq_len, cross), c.key)[1], example)
     names = tuple(sorted(metric_shapes))
+    task_names = tuple(f"eval_success{suffix}_{task_key}{t}" for suffix in policies for t in task_ids)
     return Program(init=init, chunk=chunk, evaluate=evaluate, eval_names=eval_names, pretrain=pretrain,
                    steps_per_chunk=steps_per_chunk, num_chunks=num_chunks, env_steps_per_iteration=per_iteration,
-                   metric_names=names)
+                   metric_names=names, task_names=task_names)

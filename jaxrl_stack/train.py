@@ -72,11 +72,12 @@ def demo_policy(run: RunConfig, spec):
     return lambda obs, key: oracle.act(state, (), obs, None, key, False)[0]
 
 
-def check_finite(metrics: dict, env_steps: int, where: str = ""):
+def check_finite(metrics: dict, env_steps: int, where: str = "", unchecked: tuple = ()):
     """Raises TrainingError on a non-finite metric. Returns (episode_return, every eval_return* column)
-    are not checked: they are the env's sums, and episode_return is NaN in a chunk where no episode ended."""
+    are not checked: they are the env's sums, and episode_return is NaN in a chunk where no episode ended;
+    nor are `unchecked` (per-task success, NaN for a task that no evaluation episode drew)."""
     for name, value in metrics.items():
-        if "return" in name:
+        if "return" in name or name in unchecked:
             continue
         v = np.asarray(value)
         if not np.all(np.isfinite(v)):
@@ -277,7 +278,7 @@ class Runner:
         ev = self.evaluate(carry.agent, eval_key)
         metrics = jax.device_get(dict(metrics, **ev))
         eval_s = time.perf_counter() - t
-        check_finite(metrics, env_steps)
+        check_finite(metrics, env_steps, unchecked=self.program.task_names)
         return carry, Evaluation(chunk=chunk_index + 1, env_steps=env_steps, wall_time=0.0, sps=0.0, metrics=metrics,
                                  seeds=self.seed_list, chunk_s=chunk_s, pretrain_s=pretrain_s, eval_s=eval_s,
                                  carry=carry)

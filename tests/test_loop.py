@@ -298,6 +298,12 @@ def test_evaluation_reports_the_success_of_each_task_an_env_names():
     for suffix in ("", "_sampled"):
         assert out[f"eval_success{suffix}_task1"] == 0.0 and out[f"eval_success{suffix}_task2"] == 1.0
         assert np.isnan(out[f"eval_success{suffix}_task3"]) and 0.0 < out[f"eval_success{suffix}"] < 1.0
+    # A task that no evaluation episode drew stops no run: training's finiteness check leaves these columns out.
+    assert program.task_names == tuple(n for n in program.eval_names if "_task" in n)
+    nan = {k: out[k] for k in program.task_names}
+    train.check_finite(nan, 0, unchecked=program.task_names)
+    with pytest.raises(train.TrainingError, match="non-finite eval_success_task3"):
+        train.check_finite(nan, 0)
     # An env that names one task reports the overall success alone.
     one = type("_OneTask", (_Tasks,), {"tasks": ("task", (1,))})()
     assert loop.build(core.wrap(one, episode_length=5), sac.AGENT, AGENT_CFG, CFG).eval_names == (
