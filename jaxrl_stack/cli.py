@@ -272,10 +272,11 @@ def _eval(args, rest):
         state, key = states[0], jax.random.PRNGKey(first + EPISODE_KEY_OFFSET)
     out = jax.device_get(runner.evaluate(state, key))
     outs = [jax.tree.map(lambda x: x[i], out) for i in range(len(folders))] if seeds else [out]
-    results = [_eval_result(o, args.episodes) for o in outs]
+    tasks = runner.program.task_labels
+    results = [_eval_result(o, args.episodes, tasks=tasks) for o in outs]
     if args.sampled:
         for o, result in zip(outs, results):
-            result["sampled"] = _eval_result(o, args.episodes, "_sampled")
+            result["sampled"] = _eval_result(o, args.episodes, "_sampled", tasks)
     if args.video:  # from the task's own starts, as the evaluation: not from a training curriculum's
         _record_video(args, run, runner.agent, state, run_dir, results[0])
     if args.json:
@@ -395,7 +396,7 @@ def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> 
     runner = _eval_runner(run, agent=module)
     first = episode_seed(args, run)
     out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(first + EPISODE_KEY_OFFSET)))
-    result = _eval_result(out, args.episodes)
+    result = _eval_result(out, args.episodes, tasks=runner.program.task_labels)
     if args.video:
         _record_video(args, run, runner.agent, state, run_dir, result)
     if args.json:
@@ -439,7 +440,7 @@ def eval_config(run_dir: Path, overrides: dict, episodes: int):
     return run, 0 if seed_folder else int(saved.get("seeds") or 0)
 
 
-def _eval_result(out, episodes: int, suffix: str = "") -> dict:
+def _eval_result(out, episodes: int, suffix: str = "", tasks: tuple = ()) -> dict:
     """One run's evaluation outputs as eval's result: return and, where the env has it, success; of the
     deterministic policy, or with suffix "_sampled" of the exploring one."""
     result = dict(episodes=episodes, return_mean=float(out[f"eval_return{suffix}"]),
@@ -448,11 +449,8 @@ def _eval_result(out, episodes: int, suffix: str = "") -> dict:
         p = float(out[f"eval_success{suffix}"])
         # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
         result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
-    # An env of several tasks (envs.core): each one's success over the episodes that drew it, None where none did.
-    prefix = f"eval_success{suffix}_"
-    by_task = {k[len(prefix):]: float(v) for k, v in out.items()
-               if k.startswith(prefix) and not (suffix == "" and k.startswith("eval_success_sampled"))}
-    if by_task:
+    if tasks:  # an env of several tasks (Program.task_labels): each one's success, None where no episode drew it
+        by_task = {label: float(out[f"eval_success{suffix}_{label}"]) for label in tasks}
         result["success_by_task"] = {k: None if math.isnan(v) else v for k, v in by_task.items()}
     return result
 

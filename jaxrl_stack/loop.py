@@ -83,7 +83,12 @@ class Program:
     num_chunks: int
     env_steps_per_iteration: int
     metric_names: tuple
-    task_names: tuple = ()  # the eval_names of per-task success: NaN where no evaluation episode drew the task
+    task_labels: tuple = ()  # "triplet1", ...: eval_success{suffix}_{label} is each task's success (envs.core's tasks)
+
+    @property
+    def task_names(self) -> tuple:
+        """The eval_names of per-task success: NaN where no evaluation episode drew the task."""
+        return tuple(n for n in self.eval_names for label in self.task_labels if n.endswith(f"_{label}"))
 
 
 def capacity_for(cfg: TrainConfig, action_repeat: int) -> int:
@@ -133,6 +138,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     # also reported per task, as the mean over the evaluation episodes that drew it (NaN where none did).
     task_key, task_ids = getattr(eval_env, "tasks", None) or (None, ())
     task_ids = tuple(task_ids) if has_success and len(task_ids) > 1 else ()
+    task_labels = tuple(f"{task_key}{t}" for t in task_ids)
     if cfg.demo_envs and demo_act is None:
         raise ValueError("train.demo_envs > 0 needs a scripted policy (demo_act)")
     is_demo = jnp.arange(n) < cfg.demo_envs  # [N]
@@ -246,7 +252,7 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
 
     def eval_keys(suffix):
         return ((f"eval_return{suffix}", f"eval_return{suffix}_std") + ((f"eval_success{suffix}",) if has_success else ())
-                + tuple(f"eval_success{suffix}_{task_key}{t}" for t in task_ids))
+                + tuple(f"eval_success{suffix}_{label}" for label in task_labels))
 
     eval_names = tuple(name for suffix in policies for name in eval_keys(suffix))
 
@@ -282,7 +288,6 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     metric_shapes = jax.eval_shape(
         lambda c: agent.update(c.agent, rb.sample(c.replay, c.key, batch, seq_len, cross), c.key)[1], example)
     names = tuple(sorted(metric_shapes))
-    task_names = tuple(f"eval_success{suffix}_{task_key}{t}" for suffix in policies for t in task_ids)
     return Program(init=init, chunk=chunk, evaluate=evaluate, eval_names=eval_names, pretrain=pretrain,
                    steps_per_chunk=steps_per_chunk, num_chunks=num_chunks, env_steps_per_iteration=per_iteration,
-                   metric_names=names, task_names=task_names)
+                   metric_names=names, task_labels=task_labels)
