@@ -21,6 +21,8 @@
 #   sac_tripletK:S   the sac_curriculum3 job on triplet K (1-5) alone (--env.triplet K): a specialist, so that
 #                    the every-triplet agents' shortfall there can be split into the mixture's cost and the
 #                    task's; the labellers of dagger_specialists
+#   sac_tripletK_no_ln:S the sac_tripletK job without LayerNorm in the critics (--agent.critic_layer_norm false),
+#                    which on triplet 1 (sac_no_ln) ended 13 points above the preset's seeds
 #   sac_all_utd16:S  the sac_all job with 16 updates per vectorised step (--train.updates_per_step 16)
 #   sac_all_wide_w45:S the sac_all_wide job drawing triplets 4 and 5 more often and 2 less often
 #                    (--env.triplet_weights 1,0.5,1,1.5,2)
@@ -162,6 +164,7 @@ for job in "${jobs[@]}"; do
     sac_all_wide_no_ln_fallen) args=("${sac0[@]}" --env.triplet 0 --agent.hidden 512,512,512
                                      --agent.critic_hidden 1024,1024,512 --agent.critic_layer_norm false --env.fallen 0.1) ;;
     sac_triplet[1-5]) args=("${sac0[@]}" --env.triplet "${name#sac_triplet}") ;;
+    sac_triplet[1-5]_no_ln) args=("${sac0[@]}" --env.triplet "${name:11:1}" --agent.critic_layer_norm false) ;;
     sac_all_utd16) args=("${sac0[@]}" --env.triplet 0 --train.updates_per_step 16) ;;
     sac_demos) args=("${sac0[@]}" "${demos[@]}") ;;
     sac_demos_triplet0) args=("${sac0[@]}" "${demos[@]}" --env.triplet 0) ;;
