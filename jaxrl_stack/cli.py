@@ -212,7 +212,8 @@ def _run(train_mod, run, run_dir, args, seeds, resume=False):
 
 def restore_checkpoints(run, folders) -> list:
     """The agent state saved in each folder's checkpoint/ by a run of configuration `run`, restored before any
-    program is built; a missing or unusable checkpoint is a one-line ConfigError."""
+    program is built, as far as acting reads it (`Agent.acting_state`); a missing or unusable checkpoint is a
+    one-line ConfigError."""
     for folder in folders:
         if not (Path(folder) / "checkpoint").is_dir():
             raise ConfigError(f"no checkpoint in {folder}; runs save it at the end unless --train.checkpoint false")
@@ -223,6 +224,8 @@ def restore_checkpoints(run, folders) -> list:
     module = agents.get(run.agent)
     spec = env_spec(run.env, **run.env_options)  # traced once already, by the checks of load_run_config
     template = module.init(jax.random.PRNGKey(0), spec, run.agent_config)
+    if module.acting_state is not None:
+        template = module.acting_state(template)
     states = []
     for folder in folders:
         try:

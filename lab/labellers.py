@@ -3,8 +3,8 @@
 Each copy holds the run's config.json and a checkpoint of `sac.acting_state` (the actor, its observation
 statistics and temperature), which `--agent.teacher` and `--agent.triplet_teachers` read as they read the
 whole run: a wide agent's 53 MB checkpoint becomes 2.1 MB, small enough to come back from a GPU
-machine and to travel to the next one with the call's `carry`. The copy cannot be resumed or evaluated
-as a sac run.
+machine and to travel to the next one with the call's `carry`. `jaxrl-stack eval --run-dir COPY`
+evaluates it as it does the run (eval restores only what acting reads); it cannot be resumed.
 
 Usage, from the repository root: python lab/labellers.py OUT_DIR RUN_DIR [RUN_DIR ...]
 writes OUT_DIR/<name of RUN_DIR>/ for each run folder (one run's, not a sweep's).

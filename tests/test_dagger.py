@@ -350,6 +350,12 @@ def test_a_sac_teacher_labels_the_states_with_its_deterministic_action(tmp_path,
     with pytest.raises(ValueError, match=r"^agent.teacher=.*acting.* is not valid: the checkpoint has no critic") as e:
         dagger.load_teacher(tmp_path / "acting", PIXEL_SPEC, critic=True)
     assert "\n" not in str(e.value)
+    # eval restores what acting reads (Agent.acting_state): the copy and the whole run give the same policy.
+    run = load_run_config(tmp_path / "sac")
+    whole, copy = cli.restore_checkpoints(run, [tmp_path / "sac", tmp_path / "acting"])
+    assert whole.critic is None and copy.critic is None and copy.actor_opt is None
+    for state in (whole, copy):
+        np.testing.assert_allclose(sac.act(state, (), stack_states, None, None, False)[0], expected, atol=1e-6)
 
 
 def test_a_teacher_that_is_no_sac_run_on_stack_is_a_one_line_error(tmp_path):

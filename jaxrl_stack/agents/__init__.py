@@ -40,6 +40,10 @@ Optional, with the default that an agent without the feature needs:
         builds the agent with each at its default and restores the checkpoint without what they add:
         a trained run evaluates without, for example, its teacher's run folder.
         Default: none.
+    acting_state(state) -> state: the state with only what act reads (SAC's actor and statistics, the
+        rest None), so `eval` restores no more of a checkpoint than that: a checkpoint that holds only
+        it (a DAgger labeller's copy, lab/labellers.py) evaluates, and a whole one reads fewer arrays.
+        Default: None, the whole state.
 
 A new agent is one module plus one line in `_REGISTRY`.
 """
@@ -84,6 +88,7 @@ class Agent:
     needs_state: bool = False
     eval_options: tuple = ()
     training_only: tuple = ()
+    acting_state: Callable | None = None
 
     def __post_init__(self):
         if self.pretrain_steps is not no_pretraining and self.pretrain_update is None:

@@ -304,4 +304,4 @@ def update_on(state: AgentState, tr, key, actor, critic):
 
 
 AGENT = Agent(doc=__doc__, Config=Config, init=init, act=act, update=update, sequence_length=sequence_length,
-              batch_size=batch_size)
+              batch_size=batch_size, acting_state=acting_state)
