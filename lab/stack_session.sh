@@ -142,6 +142,25 @@ sac0=("${sac[@]}" --agent.constant_obs_std 0)  # the sac preset before it held f
 specialists=${SPECIALISTS:-$(printf "$runs/sac_triplet%s-s0," 1 2 3 4 5 | sed 's/,$//')}  # dagger_specialists'
 teacher=${TEACHER:-$runs/sac-s0}  # the sac run folder that labels the dagger_*sac jobs' states
 tops=()  # the run folders (one per job, a sweep's holding its seeds'), evaluated and brought back
+pack() {  # what the runs left, in few files: evaluations, labellers, run folders, logs
+  trap - TERM INT
+  for f in "$out"/eval-*-[0-9].json; do [ -f "$f" ] && cat "$f" >> "$out/evals.jsonl" && rm "$f"; done
+  if [ -n "${LABELLERS:-}" ]; then  # acting-only copies of the sac runs (lab/labellers.py), 2.1 MB for a wide one
+    sacs=(); for f in "${tops[@]}"; do [ -d "$runs/$f/checkpoint" ] && grep -q '"agent": "sac"' "$runs/$f/config.json" && sacs+=("$runs/$f"); done
+    [ ${#sacs[@]} -gt 0 ] && python3 lab/labellers.py "$runs/labellers" "${sacs[@]}" > /dev/null \
+      && tar -C "$runs" -czf "$out/labellers.tar.gz" labellers
+  fi
+  # One archive of every run folder (replay excluded; checkpoints only with CHECKPOINTS=1, as a wide sweep's
+  # are 53 MB a seed) and the logs.
+  du -sh "$runs"/*/* | sort -h | tail -n 8
+  skip=(--exclude state.npz); [ -z "${CHECKPOINTS:-}" ] && skip+=(--exclude checkpoint)
+  tar -C "$runs" "${skip[@]}" -czf "$out/runs.tar.gz" "${tops[@]}" 2>/dev/null
+  split -b 15M "$out/runs.tar.gz" "$out/runs.tar.gz.part-" && rm "$out/runs.tar.gz"  # files come back up to 16 MiB each
+  tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)
+}
+# Stopped from outside (the call's timeout sends TERM), the script still packs what is there; runs still
+# going keep going and are not in the archive's last state.
+trap 'echo "stopped: packing what there is" >&2; pack; exit 143' TERM INT
 for job in "${jobs[@]}"; do
   name=${job%%:*} seed=${job##*:} count=0
   if [[ $seed == *x* ]]; then count=${seed##*x} seed=${seed%%x*}; fi
@@ -241,7 +260,7 @@ for job in "${jobs[@]}"; do
     echo "rc $? wall_s $(( $(date +%s) - t0 ))" >> "$log" ) &
   if [ -n "${SEQUENTIAL:-}" ]; then wait; fi
 done
-[ -z "${SEQUENTIAL:-}" ] && sleep 150 && nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
+[ -z "${SEQUENTIAL:-}" ] && { sleep 150 & wait $!; } && nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv | tee -a "$out/device.txt"
 wait
 for job in "${jobs[@]}"; do
   echo "== $job"; tail -n 3 "$out/${job%%:*}-s${job##*:}.log"
@@ -255,19 +274,7 @@ if [ -n "${EVAL_EPISODES:-}" ]; then  # every run on every triplet, all at once,
     done
   done
   wait
-  for f in "${tops[@]}"; do e=$out/eval-$f; cat "$e"-?.json >> "$out/evals.jsonl"; rm "$e"-?.json; done
 fi
-if [ -n "${LABELLERS:-}" ]; then  # acting-only copies of the sac runs (lab/labellers.py), 2.1 MB for a wide one
-  sacs=(); for f in "${tops[@]}"; do [ -d "$runs/$f/checkpoint" ] && grep -q '"agent": "sac"' "$runs/$f/config.json" && sacs+=("$runs/$f"); done
-  [ ${#sacs[@]} -gt 0 ] && python3 lab/labellers.py "$runs/labellers" "${sacs[@]}" > /dev/null \
-    && tar -C "$runs" -czf "$out/labellers.tar.gz" labellers
-fi
-# One archive of every run folder (replay excluded; checkpoints only with CHECKPOINTS=1, as a wide sweep's
-# are 53 MB a seed) and the logs: few files come back.
-du -sh "$runs"/*/* | sort -h | tail -n 8
-skip=(--exclude state.npz); [ -z "${CHECKPOINTS:-}" ] && skip+=(--exclude checkpoint)
-tar -C "$runs" "${skip[@]}" -czf "$out/runs.tar.gz" "${tops[@]}"
-split -b 15M "$out/runs.tar.gz" "$out/runs.tar.gz.part-" && rm "$out/runs.tar.gz"  # files come back up to 16 MiB each
-tar -C "$out" -czf "$out/logs.tar.gz" --remove-files $(cd "$out" && ls *.log)
+pack
 # A call brings back at most 8 files of 64 MiB together: the first pieces of a larger archive come
 # back, and tar extracts the folders they hold whole.
