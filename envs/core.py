@@ -11,8 +11,9 @@ Episode conventions (shared with the replay buffer):
                          (so `done & ~truncation` is a true termination: no bootstrap).
   * `tasks`              optional attribute (key, ids) of an env whose episodes each
                          draw one of several tasks: `info[key]` holds the episode's
-                         id, one of `ids`; evaluation then also reports success per
-                         task (the stack env under `triplet=0`: ("triplet", (1, ..., 5))).
+                         id, one of `ids`; evaluation then also reports success,
+                         return and the number of episodes per task (the stack env
+                         under `triplet=0`: ("triplet", (1, ..., 5))).
 After a `done` state, the next `step` ignores its action and returns a fresh
 random reset (`first=True`, reward 0). The terminal observation is therefore
 seen by the agent and stored in the replay, which is what lets a truncated

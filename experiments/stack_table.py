@@ -55,13 +55,23 @@ def evaluate(run_dir, triplet: int, episodes: int, compile_cache=None) -> dict:
 def read_evals(*paths) -> dict:
     """{(run_dir, triplet): result} from files of JSON lines of `jaxrl-stack eval --json` (optionally
     wrapped as {"result": ...}); a later line for the same folder and triplet, in the same file or a
-    later one, replaces an earlier one."""
+    later one, replaces an earlier one. A line of `--env.triplet 0` with each triplet's success and return
+    (`success_by_task`, `return_by_task`) stands for one result a triplet, over the episodes that drew it
+    (`episodes_drawn`), and counts as a fifth of its episodes a triplet: 250 episodes for `--episodes 50`."""
     out = {}
     for line in (x for path in paths for x in Path(path).read_text().splitlines()):
         if line.strip():
             r = json.loads(line)
             r = r.get("result", r)
-            out[(str(r["run_dir"]), int(r["changed_env_options"]["triplet"]))] = r
+            run_dir, k = str(r["run_dir"]), int(r["changed_env_options"]["triplet"])
+            if k == 0 and r.get("return_by_task"):
+                for label, success in r["success_by_task"].items():
+                    if success is not None:
+                        out[(run_dir, int(label.removeprefix("triplet")))] = dict(
+                            r, episodes=r["episodes"] // len(TRIPLETS), episodes_drawn=r["episodes_by_task"][label],
+                            success_rate=success, return_mean=r["return_by_task"][label])
+            else:
+                out[(run_dir, k)] = r
     return out
 
 

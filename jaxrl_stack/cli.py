@@ -330,10 +330,11 @@ def _print_result(result: dict):
             continue
         if "success_rate" in r:
             print(f"  success{policy}  {100 * r['success_rate']:.1f} % ± {100 * r['success_std']:.1f}")
-        if r.get("success_by_task"):
-            print(f"  success{policy} by task  " + ", ".join(
-                f"{task} {'-' if p is None else f'{100 * p:.1f} %'}" for task, p in r["success_by_task"].items()))
         print(f"  return{policy}   {r['return_mean']:.2f} ± {r['return_std']:.2f}")
+        for task, p in (r.get("success_by_task") or {}).items():
+            n, ret = r["episodes_by_task"][task], r["return_by_task"][task]
+            print(f"    {task}{policy}  " + ("no episode" if p is None else
+                                             f"success {100 * p:.1f} %, return {ret:.2f}, {n} episodes"))
 
 
 def _print_video(r: dict):
@@ -452,9 +453,12 @@ def _eval_result(out, episodes: int, suffix: str = "", tasks: tuple = ()) -> dic
         p = float(out[f"eval_success{suffix}"])
         # Success is 0 or 1 per episode, so its spread over the episodes is sqrt(p (1 - p)).
         result.update(success_rate=p, success_std=math.sqrt(max(p * (1.0 - p), 0.0)))
-    if tasks:  # an env of several tasks (Program.task_labels): each one's success, None where no episode drew it
-        by_task = {label: float(out[f"eval_success{suffix}_{label}"]) for label in tasks}
-        result["success_by_task"] = {k: None if math.isnan(v) else v for k, v in by_task.items()}
+    if tasks:  # an env of several tasks (Program.task_labels): each one's success and return, None where no
+        # episode drew it, and its number of episodes
+        for what, key in (("success", "success_by_task"), ("return", "return_by_task")):
+            by_task = {label: float(out[f"eval_{what}{suffix}_{label}"]) for label in tasks}
+            result[key] = {k: None if math.isnan(v) else v for k, v in by_task.items()}
+        result["episodes_by_task"] = {label: int(out[f"eval_episodes{suffix}_{label}"]) for label in tasks}
     return result
 
 

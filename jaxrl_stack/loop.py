@@ -83,11 +83,12 @@ class Program:
     num_chunks: int
     env_steps_per_iteration: int
     metric_names: tuple
-    task_labels: tuple = ()  # "triplet1", ...: eval_success{suffix}_{label} is each task's success (envs.core's tasks)
+    task_labels: tuple = ()  # "triplet1", ...: eval_{success,return,episodes}{suffix}_{label} per task (envs.core's tasks)
 
     @property
     def task_names(self) -> tuple:
-        """The eval_names of per-task success: NaN where no evaluation episode drew the task."""
+        """The eval_names of per-task results: success and return are NaN where no evaluation episode drew
+        the task."""
         return tuple(n for n in self.eval_names for label in self.task_labels if n.endswith(f"_{label}"))
 
 
@@ -134,8 +135,9 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
     step_env = envs_pkg.batch_step(env)  # resets computed only when some env needs one
     eval_env = env if eval_env is None else eval_env
     eval_reset, eval_step = jax.vmap(eval_env.reset), envs_pkg.batch_step(eval_env)
-    # An env whose episodes each draw one of several tasks names them (envs.core.Env.tasks): success is then
-    # also reported per task, as the mean over the evaluation episodes that drew it (NaN where none did).
+    # An env whose episodes each draw one of several tasks names them (envs.core.Env.tasks): success and return
+    # are then also reported per task, as means over the evaluation episodes that drew it (NaN where none did),
+    # with the number of those episodes.
     task_key, task_ids = getattr(eval_env, "tasks", None) or (None, ())
     task_ids = tuple(task_ids) if has_success and len(task_ids) > 1 else ()
     task_labels = tuple(f"{task_key}{t}" for t in task_ids)
@@ -252,7 +254,8 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
 
     def eval_keys(suffix):
         return ((f"eval_return{suffix}", f"eval_return{suffix}_std") + ((f"eval_success{suffix}",) if has_success else ())
-                + tuple(f"eval_success{suffix}_{label}" for label in task_labels))
+                + tuple(f"eval_{what}{suffix}_{label}" for what in ("success", "return", "episodes")
+                        for label in task_labels))
 
     eval_names = tuple(name for suffix in policies for name in eval_keys(suffix))
 
@@ -261,8 +264,13 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         for i, (suffix, explore) in enumerate(policies.items()):
             total, success, tasks = episodes(agent_state, jax.random.fold_in(key, i) if i else key, explore)
             drew = [tasks == t for t in task_ids]
-            per_task = [jnp.where(d.any(), jnp.sum(success * d) / jnp.maximum(d.sum(), 1), jnp.nan) for d in drew]
-            out.update(zip(eval_keys(suffix), (total.mean(), total.std(), success.mean(), *per_task)))
+
+            def per_task(x):
+                return [jnp.where(d.any(), jnp.sum(x * d) / jnp.maximum(d.sum(), 1), jnp.nan) for d in drew]
+
+            counts = [d.sum().astype(jnp.float32) for d in drew]
+            out.update(zip(eval_keys(suffix), (total.mean(), total.std(), success.mean(), *per_task(success),
+                                               *per_task(total), *counts)))
         return out
 
     pretrain = None

@@ -107,7 +107,8 @@
 # EVAL_TRIPLETS ("4 5") (jaxrl-stack eval --run-dir D --env.triplet K --episodes N --json; a sweep's
 # folder evaluates its seeds in one program), one JSON line per seed and triplet in OUT_DIR/evals.jsonl,
 # the input of experiments/stack_table.py --evals (an every-triplet run's evaluation with EVAL_TRIPLETS=0
-# reports each triplet's success in one program, over the episodes that drew it). The evaluations, one per job
+# reports each triplet's success and return in one program, over the episodes that drew it, and stands for
+# EVAL_EPISODES / 5 a triplet there). The evaluations, one per job
 # and triplet, run at once; 11 of
 # them (50 episodes each) took 84 s together on an H200, 15 (three seeds' folders each) about 250 s on
 # an H100, 5 of a wide sweep about 200 s and 10 single-seed ones more than 190 s on an H200, so leave

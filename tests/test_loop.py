@@ -282,22 +282,30 @@ class _Tasks(PointMass):
         return out.replace(metrics=dict(out.metrics, success=state.metrics["success"]))
 
 
-def test_evaluation_reports_the_success_of_each_task_an_env_names():
-    # Per task, the mean success over the evaluation episodes that drew it: task 2's episodes all succeed,
-    # task 1's none, task 3 is never drawn (NaN); the overall success is their episode-weighted mean.
+def test_evaluation_reports_the_success_and_return_of_each_task_an_env_names():
+    # Per task, the mean success and return over the evaluation episodes that drew it, and their number: task 2's
+    # episodes all succeed, task 1's none, task 3 is never drawn (NaN, 0 episodes); the overall success and
+    # return are the episode-weighted means of the tasks'.
     from envs import core
 
     env = core.wrap(_Tasks(), episode_length=5)
     program = loop.build(env, sac.AGENT, AGENT_CFG, dataclasses.replace(CFG, eval_episodes=16, eval_sampled=True))
-    assert program.eval_names == ("eval_return", "eval_return_std", "eval_success", "eval_success_task1",
-                                  "eval_success_task2", "eval_success_task3", "eval_return_sampled",
-                                  "eval_return_sampled_std", "eval_success_sampled", "eval_success_sampled_task1",
-                                  "eval_success_sampled_task2", "eval_success_sampled_task3")
+    per_task = [f"eval_{what}{{}}_task{t}" for what in ("success", "return", "episodes") for t in (1, 2, 3)]
+    assert program.eval_names == tuple(
+        name for suffix in ("", "_sampled")
+        for name in (f"eval_return{suffix}", f"eval_return{suffix}_std", f"eval_success{suffix}",
+                     *(n.format(suffix) for n in per_task)))
     agent_state = jax.jit(program.init)(jax.random.PRNGKey(0)).agent
     out = jax.device_get(jax.jit(program.evaluate)(agent_state, jax.random.PRNGKey(1)))
     for suffix in ("", "_sampled"):
         assert out[f"eval_success{suffix}_task1"] == 0.0 and out[f"eval_success{suffix}_task2"] == 1.0
         assert np.isnan(out[f"eval_success{suffix}_task3"]) and 0.0 < out[f"eval_success{suffix}"] < 1.0
+        counts = np.array([out[f"eval_episodes{suffix}_task{t}"] for t in (1, 2)])
+        returns = np.array([out[f"eval_return{suffix}_task{t}"] for t in (1, 2)])
+        assert counts.sum() == 16 and counts.min() > 0 and out[f"eval_episodes{suffix}_task3"] == 0
+        assert np.isnan(out[f"eval_return{suffix}_task3"]) and returns[0] != returns[1]
+        np.testing.assert_allclose(counts @ returns / 16, out[f"eval_return{suffix}"], rtol=1e-5)
+        np.testing.assert_allclose(counts[1] / 16, out[f"eval_success{suffix}"], rtol=1e-6)
     # A task that no evaluation episode drew stops no run: training's finiteness check leaves these columns out.
     assert program.task_names == tuple(n for n in program.eval_names if "_task" in n)
     nan = {k: out[k] for k in program.task_names}

@@ -49,6 +49,28 @@ def test_results_read_from_eval_json_lines(tmp_path):
         look_up("x", 1, 50)
 
 
+def test_an_every_triplet_evaluation_stands_for_each_triplet_it_drew(tmp_path):
+    # One `eval --env.triplet 0 --episodes 10` line gives each triplet's success and return over the episodes
+    # that drew it, counted as 2 episodes a triplet; a triplet that no episode drew has no result.
+    import json
+
+    import pytest
+
+    labels = [f"triplet{k}" for k in stack_table.TRIPLETS]
+    r = dict(run_dir="m", changed_env_options={"triplet": 0}, episodes=10, success_rate=0.5, return_mean=100.0,
+             success_by_task=dict(zip(labels, (0.0, 0.25, 0.5, 1.0, None))),
+             return_by_task=dict(zip(labels, (10.0, 20.0, 30.0, 40.0, None))),
+             episodes_by_task=dict(zip(labels, (2, 4, 2, 2, 0))))
+    f = tmp_path / "evals.jsonl"
+    f.write_text(json.dumps(r) + "\n")
+    evals = stack_table.read_evals(f)
+    assert sorted(k for _, k in evals) == [1, 2, 3, 4]
+    got = stack_table.from_evals(evals)("m", 2, 2)
+    assert (got["success_rate"], got["return_mean"], got["episodes_drawn"]) == (0.25, 20.0, 4)
+    with pytest.raises(SystemExit, match="no evaluation of m on triplet 5"):
+        stack_table.from_evals(evals)("m", 5, 2)
+
+
 def test_page_from_evals_carries_the_note(tmp_path):
     # The whole command: a page written from --evals alone, with the runs' note under its header.
     import json
