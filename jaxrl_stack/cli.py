@@ -276,10 +276,10 @@ def _eval(args, rest):
     out = jax.device_get(runner.evaluate(state, key))
     outs = [jax.tree.map(lambda x: x[i], out) for i in range(len(folders))] if seeds else [out]
     tasks = runner.program.task_labels
-    results = [_eval_result(o, args.episodes, tasks=tasks) for o in outs]
+    results = [eval_result(o, args.episodes, tasks=tasks) for o in outs]
     if args.sampled:
         for o, result in zip(outs, results):
-            result["sampled"] = _eval_result(o, args.episodes, "_sampled", tasks)
+            result["sampled"] = eval_result(o, args.episodes, "_sampled", tasks)
     if args.video:  # from the task's own starts, as the evaluation: not from a training curriculum's
         _record_video(args, run, runner.agent, state, run_dir, results[0])
     if args.json:
@@ -294,7 +294,7 @@ def _eval(args, rest):
     for seed, result in zip(seed_list, results):
         if seeds:
             print(f"  seed {seed}")
-        _print_result(result)
+        print_result(result)
     if seeds:  # the spread over seeds of each seed's mean
         print(f"  over the {seeds} seeds (mean ± std of their means)")
         for name, label, scale in (("success_rate", "success ", 100.0), ("return_mean", "return  ", 1.0)):
@@ -324,7 +324,8 @@ def _eval_runner(run, seeds: int = 0, sampled: bool = False, agent=None):
     return Runner(dataclasses.replace(run, train=train), seeds=seeds, agent=agent)
 
 
-def _print_result(result: dict):
+def print_result(result: dict):
+    """eval's printout of one result (`eval_result`): success, return and, for an env of several tasks, each task's."""
     for r, policy in ((result, ""), (result.get("sampled"), " (sampled)")):
         if r is None:
             continue
@@ -400,7 +401,7 @@ def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> 
     runner = _eval_runner(run, agent=module)
     first = episode_seed(args, run)
     out = jax.device_get(runner.evaluate(state, jax.random.PRNGKey(first + EPISODE_KEY_OFFSET)))
-    result = _eval_result(out, args.episodes, tasks=runner.program.task_labels)
+    result = eval_result(out, args.episodes, tasks=runner.program.task_labels)
     if args.video:
         _record_video(args, run, runner.agent, state, run_dir, result)
     if args.json:
@@ -410,7 +411,7 @@ def _eval_ensemble(args, run_dir: Path, run, overrides: dict, changed: dict) -> 
         return 0
     print(f"{run.agent} on {run.env}" + "".join(f" --env.{k} {v}" for k, v in changed.items())
           + f", the mean action of {len(folders)} policies ({', '.join(folders)}), {args.episodes} episodes:")
-    _print_result(result)
+    print_result(result)
     if args.video:
         _print_video(result)
     return 0
@@ -444,7 +445,7 @@ def eval_config(run_dir: Path, overrides: dict, episodes: int):
     return run, 0 if seed_folder else int(saved.get("seeds") or 0)
 
 
-def _eval_result(out, episodes: int, suffix: str = "", tasks: tuple = ()) -> dict:
+def eval_result(out, episodes: int, suffix: str = "", tasks: tuple = ()) -> dict:
     """One run's evaluation outputs as eval's result: return and, where the env has it, success; of the
     deterministic policy, or with suffix "_sampled" of the exploring one."""
     result = dict(episodes=episodes, return_mean=float(out[f"eval_return{suffix}"]),

@@ -304,10 +304,10 @@ def test_eval_reports_each_task_with_its_episodes_and_none_where_no_episode_drew
     out = {"eval_return": 2.5, "eval_return_std": 1.0, "eval_success": 0.25,
            "eval_success_a": 0.25, "eval_success_b": nan, "eval_return_a": 2.5, "eval_return_b": nan,
            "eval_episodes_a": 8.0, "eval_episodes_b": 0.0}
-    result = cli._eval_result(out, 8, tasks=("a", "b"))
+    result = cli.eval_result(out, 8, tasks=("a", "b"))
     assert result["success_by_task"] == {"a": 0.25, "b": None} and result["return_by_task"] == {"a": 2.5, "b": None}
     assert result["episodes_by_task"] == {"a": 8, "b": 0}
     json.dumps(result, allow_nan=False)  # no NaN reaches --json
-    cli._print_result(result)
+    cli.print_result(result)
     printed = capsys.readouterr().out
     assert "a  success 25.0 %, return 2.50, 8 episodes" in printed and "b  no episode" in printed
