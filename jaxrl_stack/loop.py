@@ -264,11 +264,11 @@ def build(env, agent, agent_config, cfg: TrainConfig, spec=None, eval_env=None, 
         for i, (suffix, explore) in enumerate(policies.items()):
             total, success, tasks = episodes(agent_state, jax.random.fold_in(key, i) if i else key, explore)
             drew = [tasks == t for t in task_ids]
-
-            def per_task(x):
-                return [jnp.where(d.any(), jnp.sum(x * d) / jnp.maximum(d.sum(), 1), jnp.nan) for d in drew]
-
             counts = [d.sum().astype(jnp.float32) for d in drew]
+
+            def per_task(x):  # the mean over each task's episodes, NaN for a task none drew
+                return [jnp.where(c > 0, jnp.sum(x * d) / jnp.maximum(c, 1.0), jnp.nan) for d, c in zip(drew, counts)]
+
             out.update(zip(eval_keys(suffix), (total.mean(), total.std(), success.mean(), *per_task(success),
                                                *per_task(total), *counts)))
         return out

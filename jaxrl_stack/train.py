@@ -75,7 +75,7 @@ def demo_policy(run: RunConfig, spec):
 def check_finite(metrics: dict, env_steps: int, where: str = "", unchecked: tuple = ()):
     """Raises TrainingError on a non-finite metric. Returns (episode_return, every eval_return* column)
     are not checked: they are the env's sums, and episode_return is NaN in a chunk where no episode ended;
-    nor are `unchecked` (per-task success, NaN for a task that no evaluation episode drew)."""
+    nor are `unchecked` (per-task results, NaN for a task that no evaluation episode drew)."""
     for name, value in metrics.items():
         if "return" in name or name in unchecked:
             continue

@@ -53,7 +53,7 @@ within the difference between MJX's box and mesh colliders (not bit for bit).
 Episodes carry their triplet in `state.info["triplet"]` (1..5, for every
 `triplet` option); the observation tells the triplets apart by its half
 extents, as before. The env's `tasks` names them, so evaluation under triplet 0
-also reports each triplet's success (`eval_success_triplet1` .. `5`).
+also reports each triplet's success, return and episode count (`eval_success_triplet1` .. `5`, ...).
 
 Curriculum over initial states (training-only, default 0, see
 envs.eval_options): `pregrasp` is the probability that an episode starts with
