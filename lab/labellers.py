@@ -29,7 +29,7 @@ def main(argv: list[str]) -> int:
     for folder in map(Path, argv[1:]):
         try:
             run = load_run_config(folder)
-            if run.agent != "sac" or run.env != "stack" or not (folder / "config.json").is_file():
+            if run.agent != "sac" or run.env != "stack":
                 raise ConfigError(f"{folder} holds a {run.agent} run on {run.env}; a labeller is one sac run on stack")
             spec = envs.spec(envs.make(run.env, **run.env_options))
             state = dagger.load_teacher(folder, spec)  # sac.acting_state of its checkpoint
